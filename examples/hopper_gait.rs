@@ -54,6 +54,10 @@ fn main() -> anyhow::Result<()> {
     );
     println!("gait {}", serde_json::to_string(&gait.summary)?);
     println!(
+        "target speed {:.4}; calibration (v*, mean speed): {:?}",
+        gait.cost.target_speed, gait.calibration
+    );
+    println!(
         "optimize_gait seconds {:.3} (stop {:?})",
         gait.seconds, gait.report.stop
     );

@@ -2,7 +2,7 @@
 
 use ihmpc::model::fd::FiniteDifferences;
 use ihmpc::model::{Dynamics, Vector};
-use ihmpc::systems::hopper::{Hopper, HopperConfig, NU, NX};
+use ihmpc::systems::hopper::{Hopper, HopperConfig, JointLimits, NU, NX};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 
@@ -427,4 +427,70 @@ fn contact_solver_converges_on_random_states() {
             );
         }
     }
+}
+
+/// Soft hinge limits: the step stays exactly differentiable in every regime of the ramp (inside,
+/// on the parabola, on the linear part, both sides), an undamped limit stores energy as a spring
+/// does, and a limited knee driven hard against its stop stays near it.
+#[test]
+fn joint_limits_are_smooth_conservative_and_hold() {
+    let limits = JointLimits::symmetric(2.0);
+    let h = with(|c| c.joint_limits = Some(limits));
+    let w = limits.width;
+    for (k, (t1, t2)) in [
+        (0.5, 1.0),
+        (2.0 + 0.3 * w, -2.0 - 0.6 * w),
+        (-2.0 - 3.0 * w, 2.0 + 5.0 * w),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let x = state([0.0, 1.5, 0.3, t1, t2], [0.4, -0.5, 0.2, 1.5, -2.0]);
+        check_jacobians(
+            &h,
+            &x,
+            &Vector::<NU>::new(3.0, -2.0),
+            &format!("limits, pose {k}"),
+        );
+    }
+    // Undamped, in flight: spring plus gravity plus motion conserve energy to first order.
+    let x0 = state([0.0, 3.0, 0.0, 1.9, -1.9], [0.0, 0.0, 0.0, 4.0, -4.0]);
+    let mut errs = Vec::new();
+    for n in [4usize, 16] {
+        let h = with(|c| {
+            c.substeps = n;
+            c.joint_limits = Some(JointLimits {
+                damping: 0.0,
+                ..limits
+            });
+        })
+        .without_contact();
+        let e0 = h.energy(&x0);
+        let (mut x, mut err, mut past) = (x0, 0.0f64, false);
+        for _ in 0..15 {
+            x = h.step(&x, &Vector::<NU>::zeros());
+            past |= x[3] > 2.0 + w;
+            err = err.max((h.energy(&x) - e0).abs());
+        }
+        assert!(past, "the ankle never reached its limit");
+        errs.push(err);
+    }
+    println!("energy error with undamped limits, 4 and 16 substeps: {errs:?}");
+    assert!(errs[1] < errs[0] / 2.5, "{errs:?}");
+    // 40 N m pressing the knee against its stop for 1 s: it settles where the spring balances it.
+    let h = h.without_contact();
+    let mut x = state([0.0, 10.0, 0.0, 0.0, 1.5], [0.0; 5]);
+    let mut most: f64 = 0.0;
+    for _ in 0..50 {
+        x = h.step(&x, &Vector::<NU>::new(0.0, 40.0));
+        most = most.max(x[4]);
+    }
+    // At rest the spring balances the torque: r(p) = 40 / stiffness, p = r + width / 2.
+    let rest = 2.0 + 40.0 / limits.stiffness + 0.5 * w;
+    assert!(
+        (x[4] - rest).abs() < 2e-3,
+        "knee rests at {} instead of {rest}",
+        x[4]
+    );
+    assert!(most < 2.4, "knee overshot to {most}");
 }

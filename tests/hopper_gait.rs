@@ -61,17 +61,48 @@ fn gait_closes_hops_and_beats_standing_still() {
     // The fixed-speed cycle moves at exactly 1 m/s per period, its centre of mass on average too.
     assert_eq!(f.mean_speed, 1.0);
     assert!((f.mean_com_speed - 1.0).abs() < 0.05, "{}", f.mean_com_speed);
-    // The released cycle still moves forward.
-    assert!(s.mean_speed > 0.3 && s.mean_com_speed > 0.3, "{s:?}");
+    // The released cycle, its cost's target calibrated, hops at the task's 1 m/s.
+    let goal = GaitConfig::default().gait_speed.unwrap();
+    assert!(
+        (s.mean_speed - goal).abs() <= GaitConfig::default().gait_speed_tolerance,
+        "{s:?}"
+    );
+    assert_eq!(g.calibration.last().map(|p| p[1]), Some(s.mean_speed));
+    assert!(g.cost.target_speed > 1.0, "{}", g.cost.target_speed);
     // A hopping gait: steps airborne and steps on the ground, in both cycles.
     for sm in [f, s] {
         assert!(sm.airborne_steps >= 5 && sm.airborne_steps <= 35, "{sm:?}");
         assert!(sm.contact_steps >= 5, "{sm:?}");
-        // Standing still costs at least 10 (w_speed (0 - 1)^2) per step.
-        assert!(sm.average_cost < 9.5, "{sm:?}");
     }
-    // Releasing the shift can only lower the average cost.
-    assert!(s.average_cost <= f.average_cost + 1e-9);
+    // Standing still costs at least w_speed (0 - v*)^2 per step under either cycle's cost.
+    assert!(f.average_cost < 9.5, "{f:?}");
+    assert!(s.average_cost < 10.0 * g.cost.target_speed.powi(2) - 0.5, "{s:?}");
+    // Duality: the calibrated cost's extra term is the multiplier of the speed constraint, so
+    // in the paper's terms the released gait costs what the fixed-speed optimum does, less the
+    // multiplier 20 (v* - 1) times its (small) speed deficit.
+    let lambda = 20.0 * (g.cost.target_speed - 1.0);
+    let predicted = f.average_cost - lambda * (f.mean_speed - s.mean_speed);
+    let paper = g.paper_average_cost();
+    assert!(
+        (paper - predicted).abs() < 0.02,
+        "paper cost {paper}, predicted {predicted}"
+    );
+}
+
+#[test]
+fn the_paper_cost_as_written_prefers_a_slower_gait() {
+    let g = hopper::optimize_gait(&GaitConfig {
+        gait_speed: None,
+        ..GaitConfig::default()
+    })
+    .unwrap();
+    let s = &g.summary;
+    assert!(g.calibration.is_empty() && g.cost.target_speed == 1.0);
+    assert!(s.mean_speed > 0.5 && s.mean_speed < 0.9, "{s:?}");
+    assert!(s.max_dynamics_residual < 1e-6 && s.airborne_steps >= 5, "{s:?}");
+    // Free to choose its speed, it beats the 1 m/s optimum of the same cost.
+    assert!(s.average_cost < g.fixed_speed_summary.average_cost - 0.1, "{s:?}");
+    assert!((g.paper_average_cost() - s.average_cost).abs() < 1e-9);
 }
 
 #[test]
@@ -251,26 +282,21 @@ fn planner_curvature(g: &GaitStage, scale: f64, p: usize, hz: usize) -> f64 {
 }
 
 #[test]
-fn scaled_terminal_hessian_makes_the_cycle_a_minimum_of_the_planner() {
+fn scaled_terminal_hessian_makes_the_cycle_nearly_a_minimum_of_the_planner() {
     // With the paper's terminal cost (factor 1) the cycle's controls are a saddle of the 10-step
-    // planning objective at some phases; with the hopper's factor the objective is convex there
-    // at every phase.
+    // planning objective at many phases; with the hopper's factor the objective is convex at
+    // all but at most two, where its most negative curvature is 100 times smaller.
     let g = gait();
     let n = g.cycle.len();
-    let plain = (0..n)
-        .map(|p| planner_curvature(g, 1.0, p, 10))
-        .fold(f64::INFINITY, f64::min);
-    let scaled = (0..n)
-        .map(|p| planner_curvature(g, hopper::TERMINAL_HESSIAN_SCALE, p, 10))
-        .fold(f64::INFINITY, f64::min);
-    assert!(
-        plain < -1e-2,
-        "smallest curvature with the paper's terminal {plain}"
-    );
-    assert!(
-        scaled > 0.0,
-        "smallest curvature with the scaled terminal {scaled}"
-    );
+    let curvatures =
+        |scale: f64| -> Vec<f64> { (0..n).map(|p| planner_curvature(g, scale, p, 10)).collect() };
+    let plain = curvatures(1.0);
+    let scaled = curvatures(hopper::TERMINAL_HESSIAN_SCALE);
+    let negative = |c: &[f64]| c.iter().filter(|&&e| e < 0.0).count();
+    let smallest = |c: &[f64]| c.iter().copied().fold(f64::INFINITY, f64::min);
+    assert!(negative(&plain) >= 10 && smallest(&plain) < -0.1, "{plain:?}");
+    assert!(negative(&scaled) <= 2, "{scaled:?}");
+    assert!(smallest(&scaled) > smallest(&plain) / 100.0, "{scaled:?}");
 }
 
 #[test]

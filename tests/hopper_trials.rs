@@ -158,9 +158,20 @@ fn value_models_compare_angles_modulo_a_full_turn() {
 
 #[test]
 fn restarts_from_the_cycle_get_a_sitting_hopper_up() {
-    // Start 13 of the default recovery set lies on the ground; planning only from the shifted
-    // plan, the 10-step planner leaves it sitting and rocking, a local minimum.
-    let g = gait();
+    // On the gait of the paper's cost as written (0.71 m/s), start 13 of the default recovery
+    // set lies on the ground; planning only from the shifted plan, the 10-step planner leaves
+    // it sitting and rocking, a local minimum. (On the default 1 m/s gait it gets up either way.)
+    let g = &hopper::optimize_gait(&GaitConfig {
+        gait_speed: None,
+        ..GaitConfig::default()
+    })
+    .unwrap();
+    let fit = hopper::fit_value(&g.hopper, &g.cost, &g.cycle, &hopper::value_options(false)).unwrap();
+    let offline = || Offline {
+        gait: g,
+        value: &fit.value,
+        restart_every_step: true,
+    };
     let starts = trials::recovery_starts(
         &g.hopper,
         &g.cycle.states,
@@ -188,22 +199,9 @@ fn restarts_from_the_cycle_get_a_sitting_hopper_up() {
 }
 
 #[test]
-fn a_target_speed_of_1_3_gives_a_1_m_per_s_gait_that_ihmpc_holds() {
-    let config = GaitConfig {
-        target_speed: 1.3,
-        ..GaitConfig::default()
-    };
-    let g = hopper::optimize_gait(&config).unwrap();
-    assert!((g.summary.mean_speed - 1.0).abs() < 0.05, "{:?}", g.summary);
-    assert!(g.summary.max_dynamics_residual < 1e-6);
-    assert!(g.summary.airborne_steps > 10);
-    let fit = hopper::fit_value(&g.hopper, &g.cost, &g.cycle, &hopper::value_options(false)).unwrap();
-    let off = Offline {
-        gait: &g,
-        value: &fit.value,
-        restart_every_step: true,
-    };
-    let (_, o) = off
+fn ihmpc_holds_the_default_1_m_per_s_gait_in_one_iteration_per_step() {
+    let g = gait();
+    let (_, o) = offline()
         .trial(
             &g.hopper,
             Controller::Ihmpc,
@@ -211,9 +209,12 @@ fn a_target_speed_of_1_3_gives_a_1_m_per_s_gait_that_ihmpc_holds() {
             &g.cycle.states[0],
             200,
             &[],
-            &Criterion::for_gait(&g),
+            &Criterion::for_gait(g),
         )
         .unwrap();
-    assert!(o.success && (o.mean_speed - 1.0).abs() < 0.05, "{o:?}");
-    assert!(o.mean_iterations < 1.01, "{o:?}");
+    assert!(o.success && (o.mean_speed - 1.0).abs() < 0.02, "{o:?}");
+    assert!(
+        o.mean_iterations < 1.01 && o.cycle_distance_window < 1e-4,
+        "{o:?}"
+    );
 }

@@ -39,10 +39,15 @@ struct PipelineArgs {
     /// Planning horizon (steps).
     #[arg(long)]
     horizon: Option<usize>,
-    /// Target speed `v*` of the task cost (m/s; the paper: 1, whose optimal gait on this model
-    /// hops at 0.71 m/s; 1.3 gives a 1.0 m/s gait).
-    #[arg(long)]
+    /// Fix the target speed `v*` of the task cost (m/s) instead of calibrating it to the gait
+    /// speed; 1 is the paper's cost as written, whose optimal gait on this model hops at
+    /// 0.71 m/s.
+    #[arg(long, conflicts_with = "gait_speed")]
     target_speed: Option<f64>,
+    /// Mean speed of the gait (m/s; default 1, the paper's task): the cost's target speed is
+    /// calibrated so that the optimal gait hops at it.
+    #[arg(long)]
+    gait_speed: Option<f64>,
     /// Skip the filmstrips and animations.
     #[arg(long)]
     no_figures: bool,
@@ -107,9 +112,14 @@ struct RunArgs {
     /// cheapest of it and two guesses from the cycle.
     #[arg(long)]
     no_restarts: bool,
-    /// Target speed `v*` of the task cost (m/s) for the cycle and the planner (the paper: 1).
-    #[arg(long, default_value_t = 1.0)]
-    target_speed: f64,
+    /// Fix the target speed `v*` of the task cost (m/s) for the cycle and the planner instead of
+    /// calibrating it to the gait speed (1: the paper's cost as written).
+    #[arg(long, conflicts_with = "gait_speed")]
+    target_speed: Option<f64>,
+    /// Mean speed of the gait (m/s; default 1): the cost's target speed is calibrated so that
+    /// the optimal gait hops at it.
+    #[arg(long)]
+    gait_speed: Option<f64>,
 }
 
 /// Where the model comes from.
@@ -453,9 +463,7 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
     if let Some(h) = a.horizon {
         config.horizon = h;
     }
-    if let Some(v) = a.target_speed {
-        config.gait.target_speed = v;
-    }
+    speed_settings(&mut config.gait, a.target_speed, a.gait_speed);
     config.figures &= !a.no_figures;
     config.restart_every_step &= !a.no_restarts;
     config.progress &= !a.quiet;
@@ -509,10 +517,8 @@ fn run_one(a: &RunArgs) -> Result<()> {
         Some(p) => Hopper::new(HopperConfig::from_file(p)?).context("--plant-config")?,
         None => Hopper::paper(),
     };
-    let gait_config = ihmpc::experiments::hopper::GaitConfig {
-        target_speed: a.target_speed,
-        ..Default::default()
-    };
+    let mut gait_config = ihmpc::experiments::hopper::GaitConfig::default();
+    speed_settings(&mut gait_config, a.target_speed, a.gait_speed);
     let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
     if (plant.time_step() - gait.hopper.time_step()).abs() > 1e-15 {
         bail!(
@@ -545,7 +551,8 @@ fn run_one(a: &RunArgs) -> Result<()> {
         "controller": format!("{:?}", a.controller).to_lowercase(),
         "horizon": a.horizon,
         "restart_every_step": !a.no_restarts,
-        "target_speed": a.target_speed,
+        "target_speed": gait.cost.target_speed,
+        "gait_speed": gait_config.gait_speed,
         "seconds": a.seconds,
         "cycle_mean_speed": gait.summary.mean_speed,
     });
@@ -562,4 +569,20 @@ fn run_one(a: &RunArgs) -> Result<()> {
     }
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
+}
+
+/// `--target-speed` fixes the cost's target (no calibration); `--gait-speed` sets the speed the
+/// calibration aims at.
+fn speed_settings(
+    gait: &mut ihmpc::experiments::hopper::GaitConfig,
+    target: Option<f64>,
+    speed: Option<f64>,
+) {
+    if let Some(v) = target {
+        gait.target_speed = v;
+        gait.gait_speed = None;
+    }
+    if let Some(v) = speed {
+        gait.gait_speed = Some(v);
+    }
 }

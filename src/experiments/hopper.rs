@@ -32,10 +32,21 @@ pub struct GaitConfig {
     /// Mean horizontal speed of the initial ring (m/s): the ring closes modulo `speed N h` along
     /// `x` during the continuation on [`GaitConfig::lambdas`].
     pub speed: f64,
-    /// Target speed `v*` of the task cost `10 (vx_com - v*)^2 + ...` (m/s; the paper: 1). On
-    /// this model the paper's cost is optimal at 0.71 m/s; a larger `v*` moves the optimal gait
-    /// faster (docs/hopper-ihmpc.md).
+    /// Target speed `v*` of the task cost `10 (vx_com - v*)^2 + ...` (m/s; the paper: 1). With
+    /// [`GaitConfig::gait_speed`] set it is only the first guess of the calibration. On this
+    /// model the paper's cost with `v* = 1` is optimal at 0.71 m/s (docs/hopper-ihmpc.md).
     pub target_speed: f64,
+    /// Mean speed (m/s) the released gait must have (§VII-B: "maintain a fixed horizontal
+    /// velocity of 1 m/s"), or `None` to keep `target_speed` as given. The task is then the
+    /// paper's cost minimised subject to that mean speed: the constraint's multiplier `lambda`
+    /// adds `-lambda vx_com` to the cost, which is the paper's cost with its target moved to
+    /// `v* = 1 + lambda / 20` plus a constant. `v*` is found by a secant search on the released
+    /// cycle's speed ([`GaitStage::calibration`]); it needs [`GaitConfig::release_lambdas`].
+    pub gait_speed: Option<f64>,
+    /// Tolerance (m/s) of the calibration on [`GaitConfig::gait_speed`].
+    pub gait_speed_tolerance: f64,
+    /// Most released cycles the calibration may optimise.
+    pub gait_speed_rounds: usize,
     /// Penalty weights of a second continuation in which the closing shift is released (the
     /// gait chooses its own speed, [`Closure::Free`]), warm-started from the first; empty: the
     /// shift stays fixed. With a fixed shift the cycle is optimal only under the constraint of
@@ -75,6 +86,9 @@ impl Default for GaitConfig {
             steps: 40,
             speed: 1.0,
             target_speed: 1.0,
+            gait_speed: Some(1.0),
+            gait_speed_tolerance: 0.005,
+            gait_speed_rounds: 6,
             release_lambdas: (6..=9).map(|k| 10f64.powi(k)).collect(),
             stance_steps: 14,
             touchdown_height: 0.6,
@@ -104,6 +118,29 @@ impl GaitConfig {
                 "target_speed",
                 format!("must be finite, got {}", self.target_speed),
             ));
+        }
+        if let Some(v) = self.gait_speed {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::invalid(
+                    "gait_speed",
+                    format!("must be a positive speed, got {v}"),
+                ));
+            }
+            if self.release_lambdas.is_empty() {
+                return Err(Error::invalid(
+                    "gait_speed",
+                    "needs release_lambdas: only a released cycle chooses its speed",
+                ));
+            }
+        }
+        if !(self.gait_speed_tolerance.is_finite() && self.gait_speed_tolerance > 0.0) {
+            return Err(Error::invalid(
+                "gait_speed_tolerance",
+                format!("must be positive, got {}", self.gait_speed_tolerance),
+            ));
+        }
+        if self.gait_speed_rounds == 0 {
+            return Err(Error::invalid("gait_speed_rounds", "need at least 1"));
         }
         if !self.speed.is_finite() {
             return Err(Error::invalid(
@@ -407,8 +444,11 @@ pub fn summarize(hopper: &Hopper, cycle: &LimitCycle<NX, NU>) -> GaitSummary {
 pub struct GaitStage {
     /// The plant at the final contact smoothing.
     pub hopper: Hopper,
-    /// The task cost of §VII-B.
+    /// The task cost of §VII-B, its target speed calibrated if [`GaitConfig::gait_speed`] is set.
     pub cost: HopperCost,
+    /// Every released cycle of the speed calibration as `(target speed v*, mean speed)`, in
+    /// order; the last is [`GaitStage::cycle`]. Empty without calibration.
+    pub calibration: Vec<[f64; 2]>,
     /// The initial ring.
     pub initial: Ring<NX>,
     /// The limit cycle (after the release of the shift, if any).
@@ -423,6 +463,24 @@ pub struct GaitStage {
     pub summary: GaitSummary,
     /// Wall-clock seconds, initial ring included.
     pub seconds: f64,
+}
+
+impl GaitStage {
+    /// Average per step of the paper's cost as written (target speed 1 m/s, §VII-B) along the
+    /// cycle. Equal to [`GaitSummary::average_cost`] without speed calibration; with it, it is
+    /// the cost the calibrated gait has in the paper's terms, to compare with
+    /// [`GaitStage::fixed_speed_summary`].
+    pub fn paper_average_cost(&self) -> f64 {
+        let paper = HopperCost::paper(&self.hopper);
+        let n = self.cycle.len().max(1) as f64;
+        self.cycle
+            .states
+            .iter()
+            .zip(&self.cycle.controls)
+            .map(|(x, u)| paper.cost(x, u))
+            .sum::<f64>()
+            / n
+    }
 }
 
 /// The cycle optimiser's settings for `config`.
@@ -481,36 +539,84 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
         })?;
     let fixed_speed_cycle = cycle.clone();
     let fixed_speed_summary = summarize(&hopper, &cycle);
-    let (cycle, report) = if config.release_lambdas.is_empty()
-        || report.stop != cycle::StopReason::Completed && report.stop != cycle::StopReason::ResidualTolerance
-    {
+    let fixed_ok = matches!(
+        report.stop,
+        cycle::StopReason::Completed | cycle::StopReason::ResidualTolerance
+    );
+    let mut cost = cost;
+    let mut calibration = Vec::new();
+    let (cycle, report) = if config.release_lambdas.is_empty() || !fixed_ok {
         (cycle, report)
     } else {
-        let free = CycleOptions {
-            closure: Closure::Free(vec![HORIZONTAL]),
-            lambdas: config.release_lambdas.clone(),
-            max_seconds: config.max_seconds.map(|s| (s - report.seconds).max(1e-3)),
-            ..opts
+        let base_cost = cost.clone();
+        let h = hopper.time_step();
+        // Release the shift under the cost with target `v`, always from the fixed-speed cycle,
+        // so that each result depends on `v` only.
+        let release = |hopper: &mut Hopper, v: f64, spent: f64| {
+            let free = CycleOptions {
+                closure: Closure::Free(vec![HORIZONTAL]),
+                lambdas: config.release_lambdas.clone(),
+                max_seconds: config.max_seconds.map(|s| (s - spent).max(1e-3)),
+                ..opts.clone()
+            };
+            let c = HopperCost {
+                target_speed: v,
+                ..base_cost.clone()
+            };
+            cycle::optimize_with(
+                hopper,
+                &c,
+                &fixed_speed_cycle.ring(),
+                Some(&fixed_speed_cycle.controls),
+                &free,
+                |_, _| true,
+            )
         };
-        let (c2, r2) = cycle::optimize_with(
-            &mut hopper,
-            &cost,
-            &cycle.ring(),
-            Some(&cycle.controls),
-            &free,
-            |_, _| true,
-        )?;
+        let speed_of = |c: &LimitCycle<NX, NU>| c.shift[HORIZONTAL] / (c.len() as f64 * h);
+        let mut v = config.target_speed;
+        let (mut best, mut r2) = release(&mut hopper, v, report.seconds)?;
+        let mut spent = report.seconds + r2.seconds;
+        let mut points = vec![[v, speed_of(&best)]];
+        if let Some(goal) = config.gait_speed {
+            let mut best_v = v;
+            while points.len() < config.gait_speed_rounds {
+                let [vk, sk] = points[points.len() - 1];
+                if (sk - goal).abs() <= config.gait_speed_tolerance {
+                    break;
+                }
+                // Secant on the speed's response to the target; slope 1 first, kept in
+                // [0.25, 4] against a noisy or flat response.
+                let slope = match points.len() {
+                    1 => 1.0,
+                    n => {
+                        let [vp, sp] = points[n - 2];
+                        ((sk - sp) / (vk - vp)).clamp(0.25, 4.0)
+                    }
+                };
+                v = vk + (goal - sk) / slope;
+                let (c, r) = release(&mut hopper, v, spent)?;
+                spent += r.seconds;
+                points.push([v, speed_of(&c)]);
+                if (speed_of(&c) - goal).abs() < (speed_of(&best) - goal).abs() {
+                    best = c;
+                    best_v = v;
+                    r2 = r;
+                }
+            }
+            cost.target_speed = best_v;
+            calibration = points;
+        }
         let mut stages = report.stages;
         for mut st in r2.stages {
             st.stage += stages.len();
             stages.push(st);
         }
         (
-            c2,
+            best,
             CycleReport {
                 stages,
                 stop: r2.stop,
-                seconds: report.seconds + r2.seconds,
+                seconds: spent,
             },
         )
     };
@@ -518,6 +624,7 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
     Ok(GaitStage {
         hopper,
         cost,
+        calibration,
         initial,
         cycle,
         fixed_speed_cycle,

@@ -164,8 +164,15 @@ impl PipelineConfig {
 pub struct CycleSummary {
     /// Mean forward speed (closing shift over the period, m/s).
     pub mean_speed: f64,
-    /// Average cost per step `c`.
+    /// Average cost per step `c` of the task cost the cycle and the planner use (target speed
+    /// [`CycleSummary::target_speed`]).
     pub average_cost: f64,
+    /// Average per step of the paper's cost as written (target speed 1 m/s) on the same cycle.
+    pub paper_average_cost: f64,
+    /// Target speed `v*` of the task cost (calibrated unless fixed by the settings).
+    pub target_speed: f64,
+    /// The speed calibration, `(v*, mean speed)` per released cycle ([`GaitStage::calibration`]).
+    pub calibration: Vec<[f64; 2]>,
     /// `max_i |psi(i)|`.
     pub max_dynamics_residual: f64,
     /// Period (steps).
@@ -708,6 +715,9 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         cycle: CycleSummary {
             mean_speed: gait.summary.mean_speed,
             average_cost: gait.summary.average_cost,
+            paper_average_cost: gait.paper_average_cost(),
+            target_speed: gait.cost.target_speed,
+            calibration: gait.calibration.clone(),
             max_dynamics_residual: gait.summary.max_dynamics_residual,
             period_steps: gait.summary.steps,
             details: gait.summary.clone(),

@@ -62,6 +62,75 @@ pub struct HopperConfig {
     /// The three segments from the foot up: foot, lower leg, upper leg.
     #[serde(default = "default_segments")]
     pub segments: Vec<SegmentSpec>,
+    /// Soft limits of the two hinges (not in the paper; none by default).
+    #[serde(default)]
+    pub joint_limits: Option<JointLimits>,
+}
+
+/// Soft range limits of the ankle and knee hinges (not in the paper, whose hinges turn freely).
+///
+/// Past a limit the hinge feels the torque `-stiffness r(p) - damping v a(p)`, `p` the
+/// overshoot (rad), `r` a ramp whose first `width` radians are a parabola (so the step stays
+/// C1 in the state) and `a` a smoothstep from 0 to 1 over the same width; the spring's
+/// potential `stiffness R(p)` (`R' = r`) enters [`crate::systems::hopper::Hopper::energy`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointLimits {
+    /// `[lower, upper]` of the ankle angle `theta1` (rad).
+    pub ankle: [f64; 2],
+    /// `[lower, upper]` of the knee angle `theta2` (rad).
+    pub knee: [f64; 2],
+    /// Spring stiffness past a limit (N m / rad).
+    #[serde(default = "default_limit_stiffness")]
+    pub stiffness: f64,
+    /// Damping past a limit (N m s / rad).
+    #[serde(default = "default_limit_damping")]
+    pub damping: f64,
+    /// Width of the smooth onset (rad).
+    #[serde(default = "default_limit_width")]
+    pub width: f64,
+}
+
+fn default_limit_stiffness() -> f64 {
+    500.0
+}
+fn default_limit_damping() -> f64 {
+    10.0
+}
+fn default_limit_width() -> f64 {
+    0.05
+}
+
+impl JointLimits {
+    /// Both hinges limited to `[-range, range]` with the default spring.
+    pub fn symmetric(range: f64) -> Self {
+        JointLimits {
+            ankle: [-range, range],
+            knee: [-range, range],
+            stiffness: default_limit_stiffness(),
+            damping: default_limit_damping(),
+            width: default_limit_width(),
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        for (name, r) in [("ankle", self.ankle), ("knee", self.knee)] {
+            if !(r[0].is_finite() && r[1].is_finite() && r[0] < r[1]) {
+                return Err(Error::invalid(
+                    format!("joint_limits.{name}"),
+                    format!("must be finite with lower < upper, got [{}, {}]", r[0], r[1]),
+                ));
+            }
+        }
+        positive("joint_limits.stiffness", self.stiffness)?;
+        if !(self.damping.is_finite() && self.damping >= 0.0) {
+            return Err(Error::invalid(
+                "joint_limits.damping",
+                format!("must be finite and non-negative, got {}", self.damping),
+            ));
+        }
+        positive("joint_limits.width", self.width).map(|_| ())
+    }
 }
 
 fn default_time_step() -> f64 {
@@ -106,6 +175,7 @@ impl Default for HopperConfig {
             density: default_density(),
             top_length: None,
             segments: default_segments(),
+            joint_limits: None,
         }
     }
 }
@@ -175,6 +245,9 @@ impl HopperConfig {
                 expected: 3,
                 got: self.segments.len(),
             });
+        }
+        if let Some(l) = &self.joint_limits {
+            l.validate()?;
         }
         for (i, s) in self.segments.iter().enumerate() {
             positive(&format!("segments[{i}].length"), s.length)?;

@@ -7,7 +7,7 @@
 //! `e(phi) = (sin phi, cos phi)`: a positive angle is a rotation about the `+y` axis of the
 //! right-handed frame `(x, y, z)`, which tilts the segment towards `+x`.
 
-use super::config::Segment;
+use super::config::{JointLimits, Segment};
 use num_dual::DualNum;
 
 /// Number of generalised coordinates.
@@ -30,19 +30,66 @@ pub struct Params {
     pub inertia: [f64; 3],
     /// Gravity (m/s^2).
     pub gravity: f64,
+    /// Soft hinge limits, if any.
+    pub limits: Option<JointLimits>,
 }
 
 impl Params {
     /// Gather the per-segment arrays.
-    pub fn new(segments: &[Segment; 3], gravity: f64) -> Self {
+    pub fn new(segments: &[Segment; 3], gravity: f64, limits: Option<JointLimits>) -> Self {
         Params {
             length: segments.map(|s| s.length),
             radius: segments.map(|s| s.radius),
             mass: segments.map(|s| s.mass),
             inertia: segments.map(|s| s.inertia),
             gravity,
+            limits,
         }
     }
+}
+
+/// Overshoot of `theta` past `[lo, hi]` as `(r, R, a)`: the C1 ramp `r` (a parabola over the
+/// first `w` radians, then linear), its integral `R` and the smoothstep activation `a`, each
+/// signed so that `r > 0` above `hi` and `r < 0` below `lo` ([`JointLimits`]).
+fn overshoot<D: DualNum<Primitive = f64> + Copy>(theta: D, lo: f64, hi: f64, w: f64) -> (D, D, D) {
+    let (p, sign) = if theta.re() > hi {
+        (theta - hi, 1.0)
+    } else if theta.re() < lo {
+        (-(theta - lo), -1.0)
+    } else {
+        return (D::zero(), D::zero(), D::zero());
+    };
+    let (r, big_r, a) = if p.re() < w {
+        let t = p / w;
+        (
+            p * p / (2.0 * w),
+            p * p * p / (6.0 * w),
+            t * t * (t * (-2.0) + 3.0),
+        )
+    } else {
+        (
+            p - w / 2.0,
+            (p - w / 2.0) * (p - w / 2.0) * 0.5 + w * w / 24.0,
+            D::one(),
+        )
+    };
+    (r * sign, big_r, a)
+}
+
+/// Torques of the soft hinge limits on `(theta1, theta2)` and their spring energy (J).
+pub fn limit_torques<D: DualNum<Primitive = f64> + Copy>(
+    limits: &JointLimits,
+    q: &[D; NQ],
+    v: &[D; NQ],
+) -> ([D; 2], D) {
+    let mut tau = [D::zero(); 2];
+    let mut energy = D::zero();
+    for (j, range) in [limits.ankle, limits.knee].into_iter().enumerate() {
+        let (r, big_r, a) = overshoot(q[3 + j], range[0], range[1], limits.width);
+        tau[j] = -(r * limits.stiffness) - v[3 + j] * a * limits.damping;
+        energy += big_r * limits.stiffness;
+    }
+    (tau, energy)
 }
 
 /// Positions and Jacobians of the chain's points and segment centres.
@@ -174,6 +221,11 @@ pub fn terms<D: DualNum<Primitive = f64> + Copy>(
     }
     tau[3] += u[0];
     tau[4] += u[1];
+    if let Some(limits) = &p.limits {
+        let (t, _) = limit_torques(limits, q, v);
+        tau[3] += t[0];
+        tau[4] += t[1];
+    }
     Terms { kin, mass, tau }
 }
 
@@ -270,7 +322,7 @@ mod tests {
 
     fn params() -> Params {
         let c = HopperConfig::default();
-        Params::new(&c.resolved_segments().unwrap(), c.gravity)
+        Params::new(&c.resolved_segments().unwrap(), c.gravity, c.joint_limits)
     }
 
     fn random_q(rng: &mut StdRng) -> [f64; NQ] {

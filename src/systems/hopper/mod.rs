@@ -36,7 +36,7 @@ pub mod cost;
 pub mod dynamics;
 pub mod trajectory;
 
-pub use config::{HopperConfig, Segment, SegmentSpec};
+pub use config::{HopperConfig, JointLimits, Segment, SegmentSpec};
 pub use cost::HopperCost;
 pub use trajectory::Trajectory;
 
@@ -203,7 +203,7 @@ impl Hopper {
     /// Build the model from a validated configuration.
     pub fn new(config: HopperConfig) -> Result<Self> {
         let segments = config.resolved_segments()?;
-        let params = Params::new(&segments, config.gravity);
+        let params = Params::new(&segments, config.gravity, config.joint_limits);
         let h = config.time_step / config.substeps as f64;
         Ok(Hopper {
             config,
@@ -307,7 +307,8 @@ impl Hopper {
         (val, jac)
     }
 
-    /// Total mechanical energy `1/2 v^T M v + sum m_k g z_k` (J).
+    /// Total mechanical energy `1/2 v^T M v + sum m_k g z_k` plus the potential of the soft
+    /// hinge limits, if any (J).
     pub fn energy(&self, x: &Vector<NX>) -> f64 {
         let q = to_arr::<NQ>(x, 0);
         let v = to_arr::<NQ>(x, NQ);
@@ -321,7 +322,11 @@ impl Hopper {
         let pe: f64 = (0..3)
             .map(|k| self.params.mass[k] * self.params.gravity * t.kin.centre[k][1])
             .sum();
-        ke + pe
+        let limit = self
+            .params
+            .limits
+            .map_or(0.0, |l| dynamics::limit_torques(&l, &q, &v).1);
+        ke + pe + limit
     }
 
     /// Height of the lowest capsule surface point above the ground (m); negative when

@@ -1,0 +1,71 @@
+//! The model-error experiment of §VII-B (Fig. 5) under several planner settings: the plant's
+//! top segment is longer, the planner keeps the nominal model, and each run starts on the cycle
+//! for 30 s and is judged by the pipeline's criterion (docs/hopper-ihmpc.md, Stage 5).
+//!
+//! `cargo run --release --example hopper_model_error`
+//!
+//! Environment: `GAIT='{...}'` overrides fields of `GaitConfig` (JSON); `TOPS=0.8,0.65` sets the
+//! plant's top-segment lengths (m). For each length it runs terminal Hessian factors 1, 10 and
+//! 100, with and without restarts, at horizons 10 and 20, in parallel.
+
+use anyhow::Context;
+use ihmpc::controller::Ihmpc;
+use ihmpc::experiments::hopper::GaitConfig;
+use ihmpc::experiments::hopper_pipeline as hp;
+use ihmpc::experiments::hopper_trials::{self as ht, Controller, Criterion};
+use ihmpc::systems::hopper::{Hopper, HopperCost};
+use rayon::prelude::*;
+
+fn main() -> anyhow::Result<()> {
+    let gait_config: GaitConfig = match std::env::var("GAIT") {
+        Ok(s) => serde_json::from_str(&s).context("GAIT")?,
+        Err(_) => GaitConfig::default(),
+    };
+    let tops: Vec<f64> = match std::env::var("TOPS") {
+        Ok(s) => s
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .context("TOPS")?,
+        Err(_) => vec![0.8],
+    };
+    let (gait, fit) = hp::offline(&gait_config)?;
+    let mut grid = vec![];
+    for &top in &tops {
+        for scale in [1.0, 10.0, 100.0] {
+            for restarts in [true, false] {
+                for horizon in [10usize, 20] {
+                    grid.push((top, scale, restarts, horizon));
+                }
+            }
+        }
+    }
+    let criterion = Criterion::for_gait(&gait);
+    let lines: Vec<String> = grid
+        .par_iter()
+        .map(|&(top, scale, restarts, horizon)| -> anyhow::Result<String> {
+            let mut config = gait.hopper.config().clone();
+            config.top_length = Some(top);
+            let plant = Hopper::new(config)?;
+            let mut options = ht::planner_options(Controller::Ihmpc, horizon);
+            options.terminal_hessian_scale = scale;
+            options.restart_every_step = restarts;
+            let mut planner = Ihmpc::new(gait.hopper.clone(), gait.cost.clone(), fit.value.clone(), options)?;
+            let run = ht::simulate(&mut planner, &plant, &gait.cycle.states[0], 1500, &[])?;
+            let cost = HopperCost {
+                hopper: plant.clone(),
+                ..gait.cost.clone()
+            };
+            let o = ht::judge(&plant, &cost, &fit.value, &run, &criterion);
+            Ok(format!(
+                "top {top} factor {scale} restarts {restarts} horizon {horizon}: success {} \
+                 speed {:.3} cost {:.1} iterations {:.2} | {}",
+                o.success, o.mean_speed, o.average_cost_window, o.mean_iterations, o.reason
+            ))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    for l in lines {
+        println!("{l}");
+    }
+    Ok(())
+}
