@@ -6,7 +6,8 @@
 //!
 //! Environment: `GAIT='{...}'` overrides fields of `GaitConfig` (JSON); `TOPS=0.8,0.65` sets the
 //! plant's top-segment lengths (m). For each length it runs terminal Hessian factors 1, 10 and
-//! 100, with and without restarts, at horizons 10 and 20, in parallel.
+//! 100, with and without restarts, at horizons 10 and 20, in parallel. `PLANNER_KNOWS=1` gives
+//! the planner the plant's model (the value models stay those of the nominal cycle).
 
 use anyhow::Context;
 use ihmpc::controller::Ihmpc;
@@ -50,7 +51,16 @@ fn main() -> anyhow::Result<()> {
             let mut options = ht::planner_options(Controller::Ihmpc, horizon);
             options.terminal_hessian_scale = scale;
             options.restart_every_step = restarts;
-            let mut planner = Ihmpc::new(gait.hopper.clone(), gait.cost.clone(), fit.value.clone(), options)?;
+            let model = if std::env::var("PLANNER_KNOWS").is_ok() {
+                plant.clone()
+            } else {
+                gait.hopper.clone()
+            };
+            let plan_cost = HopperCost {
+                hopper: model.clone(),
+                ..gait.cost.clone()
+            };
+            let mut planner = Ihmpc::new(model, plan_cost, fit.value.clone(), options)?;
             let run = ht::simulate(&mut planner, &plant, &gait.cycle.states[0], 1500, &[])?;
             let cost = HopperCost {
                 hopper: plant.clone(),

@@ -279,6 +279,8 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
     for path in [
         "/cycle/mean_speed",
         "/cycle/average_cost",
+        "/cycle/paper_average_cost",
+        "/cycle/target_speed",
         "/cycle/max_dynamics_residual",
         "/offline_seconds/cycle",
         "/offline_seconds/value",
@@ -292,6 +294,9 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         assert!(v.as_f64().is_some_and(f64::is_finite), "{path}: {v}");
     }
     assert_eq!(s["recovery"]["trials"], 3);
+    // The default gait is calibrated to 1 m/s.
+    let speed = s["cycle"]["mean_speed"].as_f64().unwrap();
+    assert!((speed - 1.0).abs() <= 0.005, "{speed}");
     assert!(s["model_error"]["success"].is_boolean());
     assert!(out.join("recovery.json").exists());
 
@@ -301,6 +306,7 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         (r#"{"recovery_trials": 0}"#, "recovery_trials"),
         (r#"{"no_such_setting": 1}"#, "no_such_setting"),
         (r#"{"starts": {"air_clearance": [1.0, 0.2]}}"#, "air_clearance"),
+        (r#"{"gait": {"gait_speed": 0}}"#, "gait_speed"),
     ] {
         std::fs::write(&settings, text).unwrap();
         let o = dir.join("bad-out");
@@ -316,5 +322,16 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         assert!(err.contains(field), "expected `{field}` in: {err}");
         assert!(!o.join("summary.json").exists());
     }
+    // A fixed target speed and a calibrated gait speed exclude each other.
+    let (ok, _, err) = run_ihmpc(&[
+        "hopper",
+        "--out",
+        dir.join("bad-out").to_str().unwrap(),
+        "--target-speed",
+        "1",
+        "--gait-speed",
+        "1",
+    ]);
+    assert!(!ok && err.contains("--gait-speed"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -200,6 +200,40 @@ fn invalid_configurations_name_the_field() {
     );
     bad(
         GaitConfig {
+            gait_speed: Some(-1.0),
+            ..GaitConfig::default()
+        },
+        "gait_speed",
+    );
+    bad(
+        GaitConfig {
+            release_lambdas: vec![],
+            ..GaitConfig::default()
+        },
+        "gait_speed",
+    );
+    bad(
+        GaitConfig {
+            control_weight: 0.0,
+            ..GaitConfig::default()
+        },
+        "control_weight",
+    );
+    bad(
+        GaitConfig {
+            hopper: HopperConfig {
+                joint_limits: Some(ihmpc::systems::hopper::JointLimits {
+                    knee: [1.0, -1.0],
+                    ..ihmpc::systems::hopper::JointLimits::symmetric(2.0)
+                }),
+                ..HopperConfig::default()
+            },
+            ..GaitConfig::default()
+        },
+        "joint_limits.knee",
+    );
+    bad(
+        GaitConfig {
             touchdown_height: 0.9,
             ..GaitConfig::default()
         },

@@ -237,6 +237,7 @@ fn model_json(h: &Hopper) -> serde_json::Value {
         "inertia_rule": "about each segment's centre; default m (3 r^2 + L^2) / 12 (solid cylinder of radius r, length L)",
         "mass_rule": "default density * pi r^2 (L + r), density 1000 kg/m^3 (reproduces Table I)",
         "friction": cfg.friction,
+        "joint_limits": cfg.joint_limits,
         "sigma_m_per_s": cfg.sigma,
         "sigma_meaning": "standard deviation of Gaussian noise on the velocity-level complementarity rows \
                           (J v+ + gap/h) of the stochastic LCP; sigma * time_step is the equivalent gap smoothing",

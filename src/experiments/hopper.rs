@@ -43,6 +43,10 @@ pub struct GaitConfig {
     /// `v* = 1 + lambda / 20` plus a constant. `v*` is found by a secant search on the released
     /// cycle's speed ([`GaitStage::calibration`]); it needs [`GaitConfig::release_lambdas`].
     pub gait_speed: Option<f64>,
+    /// Weight `w_control` of `|u|^2` in the task cost (the paper: 0.01 with `u` in N m). A gear
+    /// ratio `g` between the command `u` and the hinge torque, as actuators have, divides the
+    /// weight on the torque by `g^2`.
+    pub control_weight: f64,
     /// Tolerance (m/s) of the calibration on [`GaitConfig::gait_speed`].
     pub gait_speed_tolerance: f64,
     /// Most released cycles the calibration may optimise.
@@ -87,6 +91,7 @@ impl Default for GaitConfig {
             speed: 1.0,
             target_speed: 1.0,
             gait_speed: Some(1.0),
+            control_weight: 0.01,
             gait_speed_tolerance: 0.005,
             gait_speed_rounds: 6,
             release_lambdas: (6..=9).map(|k| 10f64.powi(k)).collect(),
@@ -132,6 +137,12 @@ impl GaitConfig {
                     "needs release_lambdas: only a released cycle chooses its speed",
                 ));
             }
+        }
+        if !(self.control_weight.is_finite() && self.control_weight > 0.0) {
+            return Err(Error::invalid(
+                "control_weight",
+                format!("must be positive, got {}", self.control_weight),
+            ));
         }
         if !(self.gait_speed_tolerance.is_finite() && self.gait_speed_tolerance > 0.0) {
             return Err(Error::invalid(
@@ -515,6 +526,7 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
     let mut hopper = config.hopper_with_sigma(first_sigma)?;
     let cost = HopperCost {
         target_speed: config.target_speed,
+        w_control: config.control_weight,
         ..HopperCost::paper(&hopper)
     };
     let initial = initial_ring(&hopper, config)?;
