@@ -5,7 +5,8 @@
 //! `cargo run --release --example hopper_model_error`
 //!
 //! Environment: `GAIT='{...}'` overrides fields of `GaitConfig` (JSON); `TOPS=0.8,0.65` sets the
-//! plant's top-segment lengths (m). For each length it runs terminal Hessian factors 1, 10 and
+//! plant's top-segment lengths (m), their mass following the density rule unless `TOP_MASS=kg`
+//! fixes it (the inertia then follows the cylinder rule). For each length it runs terminal Hessian factors 1, 10 and
 //! 100, with and without restarts, at horizons 10 and 20, in parallel. `PLANNER_KNOWS=1` gives
 //! the planner the plant's model (the value models stay those of the nominal cycle).
 
@@ -30,6 +31,10 @@ fn main() -> anyhow::Result<()> {
             .context("TOPS")?,
         Err(_) => vec![0.8],
     };
+    let top_mass: Option<f64> = match std::env::var("TOP_MASS") {
+        Ok(s) => Some(s.trim().parse().context("TOP_MASS")?),
+        Err(_) => None,
+    };
     let (gait, fit) = hp::offline(&gait_config)?;
     let mut grid = vec![];
     for &top in &tops {
@@ -46,7 +51,15 @@ fn main() -> anyhow::Result<()> {
         .par_iter()
         .map(|&(top, scale, restarts, horizon)| -> anyhow::Result<String> {
             let mut config = gait.hopper.config().clone();
-            config.top_length = Some(top);
+            match top_mass {
+                // Keep the top segment's mass (Table I) and derive its inertia for the new length.
+                Some(m) => {
+                    config.segments[2].length = top;
+                    config.segments[2].mass = Some(m);
+                    config.segments[2].inertia = None;
+                }
+                None => config.top_length = Some(top),
+            }
             let plant = Hopper::new(config)?;
             let mut options = ht::planner_options(Controller::Ihmpc, horizon);
             options.terminal_hessian_scale = scale;

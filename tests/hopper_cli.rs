@@ -175,8 +175,21 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 fn hopper_run_drives_a_given_state_and_rejects_bad_input() {
     let dir = temp_dir("run");
     let init = dir.join("init.json");
-    // Standing upright on the foot sphere, moving forward.
-    std::fs::write(&init, r#"{"state": [0, 0.07, 0.1, -0.2, 0.3, 0.5, 0, 0, 0, 0]}"#).unwrap();
+    // Upright, the foot sphere 3.6 cm up, moving forward; the digits of the second and eighth
+    // numbers are ones a fast float parser reads one unit in the last place off.
+    let start = [
+        0.0,
+        0.10613406792180187,
+        0.1,
+        -0.2,
+        0.3,
+        0.5,
+        0.0,
+        1.0238288950762677,
+        0.0,
+        0.0,
+    ];
+    std::fs::write(&init, serde_json::json!({ "state": start }).to_string()).unwrap();
     let out = dir.join("out");
     let (ok, stdout, err) = run_ihmpc(&[
         "hopper",
@@ -202,6 +215,15 @@ fn hopper_run_drives_a_given_state_and_rejects_bad_input() {
     let traj: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("trajectory.json")).unwrap()).unwrap();
     assert_eq!(traj["states"].as_array().unwrap().len(), 101);
+    // The start is read and written back exactly (the run is chaotic enough for one ulp to
+    // change its outcome).
+    let first: Vec<f64> = serde_json::from_value(traj["states"][0].clone()).unwrap();
+    assert_eq!(first, start);
+    assert!(
+        std::fs::read_to_string(&init)
+            .unwrap()
+            .contains("0.10613406792180187")
+    );
 
     let cases = [
         (
