@@ -329,6 +329,7 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         (r#"{"no_such_setting": 1}"#, "no_such_setting"),
         (r#"{"starts": {"air_clearance": [1.0, 0.2]}}"#, "air_clearance"),
         (r#"{"gait": {"gait_speed": 0}}"#, "gait_speed"),
+        (r#"{"torque_limit": -5}"#, "torque_limit"),
     ] {
         std::fs::write(&settings, text).unwrap();
         let o = dir.join("bad-out");

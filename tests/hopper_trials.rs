@@ -16,6 +16,7 @@ fn offline() -> Offline<'static> {
         gait: gait(),
         value: &fit().value,
         restart_every_step: true,
+        torque_limit: None,
     }
 }
 
@@ -171,6 +172,7 @@ fn restarts_from_the_cycle_get_a_sitting_hopper_up() {
         gait: g,
         value: &fit.value,
         restart_every_step: true,
+        torque_limit: None,
     };
     let starts = trials::recovery_starts(
         &g.hopper,
@@ -217,4 +219,45 @@ fn ihmpc_holds_the_default_1_m_per_s_gait_in_one_iteration_per_step() {
         o.mean_iterations < 1.01 && o.cycle_distance_window < 1e-4,
         "{o:?}"
     );
+}
+
+#[test]
+fn a_torque_limit_holds_in_every_plan_and_keeps_a_thrown_start_on_the_ground() {
+    // Upside-down start 20 of the default set: unbounded, the first plan commands more than
+    // 2000 N m and the plant is thrown past the divergence guard; with +-300 N m it gets up.
+    let g = gait();
+    let starts = trials::recovery_starts(
+        &g.hopper,
+        &g.cycle.states,
+        &StartDistribution::default(),
+        21,
+        2011,
+    )
+    .unwrap();
+    let s = &starts[20];
+    assert_eq!(s.kind, StartKind::UpsideDown);
+    let x = Vector::<NX>::from_column_slice(&s.state);
+    let criterion = Criterion::for_gait(g);
+    let (run, thrown) = offline()
+        .trial(&g.hopper, Controller::Ihmpc, 10, &x, 500, &[], &criterion)
+        .unwrap();
+    assert!(thrown.diverged_at.is_some() && !thrown.success, "{thrown:?}");
+    assert!(run.controls[0].amax() > 1000.0);
+    let limited = Offline {
+        torque_limit: Some(300.0),
+        ..offline()
+    };
+    let (run, up) = limited
+        .trial(&g.hopper, Controller::Ihmpc, 10, &x, 500, &[], &criterion)
+        .unwrap();
+    assert!(up.success, "{up:?}");
+    let most = run.controls.iter().map(|u| u.amax()).fold(0.0, f64::max);
+    assert!(most <= 300.0 + 1e-9, "{most}");
+    // A bound that is not positive is an error naming the field.
+    let bad = Offline {
+        torque_limit: Some(-1.0),
+        ..offline()
+    };
+    let e = bad.planner(Controller::Ihmpc, 10).err().unwrap().to_string();
+    assert!(e.contains("torque_limit"), "{e}");
 }

@@ -48,6 +48,10 @@ struct PipelineArgs {
     /// calibrated so that the optimal gait hops at it.
     #[arg(long)]
     gait_speed: Option<f64>,
+    /// Bound both hinge torques of every plan to +-T N m (an actuator's limit; the paper has
+    /// none).
+    #[arg(long)]
+    torque_limit: Option<f64>,
     /// Skip the filmstrips and animations.
     #[arg(long)]
     no_figures: bool,
@@ -120,6 +124,9 @@ struct RunArgs {
     /// the optimal gait hops at it.
     #[arg(long)]
     gait_speed: Option<f64>,
+    /// Bound both hinge torques of every plan to +-T N m (the paper has none).
+    #[arg(long)]
+    torque_limit: Option<f64>,
 }
 
 /// Where the model comes from.
@@ -465,6 +472,9 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
         config.horizon = h;
     }
     speed_settings(&mut config.gait, a.target_speed, a.gait_speed);
+    if a.torque_limit.is_some() {
+        config.torque_limit = a.torque_limit;
+    }
     config.figures &= !a.no_figures;
     config.restart_every_step &= !a.no_restarts;
     config.progress &= !a.quiet;
@@ -536,6 +546,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
         gait: &gait,
         value: &fit.value,
         restart_every_step: !a.no_restarts,
+        torque_limit: a.torque_limit,
     };
     let steps = ((a.seconds / plant.time_step()).round() as usize).max(1);
     let criterion = Criterion::for_gait(&gait);
@@ -552,6 +563,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
         "controller": format!("{:?}", a.controller).to_lowercase(),
         "horizon": a.horizon,
         "restart_every_step": !a.no_restarts,
+        "torque_limit": a.torque_limit,
         "target_speed": gait.cost.target_speed,
         "gait_speed": gait_config.gait_speed,
         "seconds": a.seconds,

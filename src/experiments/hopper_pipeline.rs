@@ -45,6 +45,9 @@ pub struct PipelineConfig {
     /// guesses (`IhmpcOptions::restart_every_step`); `false` is the paper's shift-only warm
     /// start.
     pub restart_every_step: bool,
+    /// Bound (N m) on both hinge torques of every plan ([`Offline::torque_limit`]); `None` (the
+    /// paper): unbounded.
+    pub torque_limit: Option<f64>,
     /// Length of the steady-hopping run (s).
     pub steady_seconds: f64,
     /// Number of recovery starts.
@@ -91,6 +94,7 @@ impl Default for PipelineConfig {
             gait: GaitConfig::default(),
             horizon: 10,
             restart_every_step: true,
+            torque_limit: None,
             steady_seconds: 30.0,
             recovery_trials: 200,
             recovery_horizons: vec![],
@@ -121,6 +125,14 @@ impl PipelineConfig {
         self.pushes.validate()?;
         if self.horizon == 0 {
             return Err(Error::invalid("horizon", "must be at least 1"));
+        }
+        if let Some(t) = self.torque_limit
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(Error::invalid(
+                "torque_limit",
+                format!("must be positive and finite, got {t}"),
+            ));
         }
         for (name, v) in [
             ("steady_seconds", self.steady_seconds),
@@ -411,6 +423,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         gait: &gait,
         value: &fit.value,
         restart_every_step: config.restart_every_step,
+        torque_limit: config.torque_limit,
     };
     let criterion = Criterion::for_gait(&gait);
     let ihmpc = Controller::Ihmpc;
@@ -610,6 +623,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         gait: &gait,
         value: &bi_value,
         restart_every_step: config.restart_every_step,
+        torque_limit: config.torque_limit,
     };
     let bi = Tally::of(&bi_off.trials(
         &gait.hopper,

@@ -14,6 +14,7 @@
 
 use super::hopper::{self as stages, AIRBORNE_CLEARANCE, GaitStage};
 use crate::controller::{Ihmpc, IhmpcOptions, Terminal};
+use crate::ddp::ControlLimits;
 use crate::error::{Error, Result};
 use crate::model::{Dynamics, RunningCost, Vector};
 use crate::systems::hopper::{Hopper, HopperCost, NU, NX};
@@ -492,6 +493,9 @@ pub struct Offline<'a> {
     pub value: &'a ValueModel<NX, NU>,
     /// [`IhmpcOptions::restart_every_step`] of the planners (the hopper's default: `true`).
     pub restart_every_step: bool,
+    /// Symmetric bound (N m) on both hinge torques of every plan, enforced by the DDP's box QP
+    /// (an actuator's limit; not in the paper, whose torques are unbounded); `None`: unbounded.
+    pub torque_limit: Option<f64>,
 }
 
 impl Offline<'_> {
@@ -503,6 +507,18 @@ impl Offline<'_> {
     ) -> Result<Ihmpc<Hopper, HopperCost, NX, NU>> {
         let mut options = planner_options(controller, horizon);
         options.restart_every_step = self.restart_every_step;
+        if let Some(t) = self.torque_limit {
+            if !(t.is_finite() && t > 0.0) {
+                return Err(Error::invalid(
+                    "torque_limit",
+                    format!("must be positive and finite, got {t}"),
+                ));
+            }
+            options.ddp.limits = Some(ControlLimits::new(
+                Vector::<NU>::from_element(-t),
+                Vector::<NU>::from_element(t),
+            )?);
+        }
         Ihmpc::new(
             self.gait.hopper.clone(),
             self.gait.cost.clone(),
