@@ -35,6 +35,7 @@ fn main() -> anyhow::Result<()> {
         Ok(s) => Some(s.trim().parse().context("TOP_MASS")?),
         Err(_) => None,
     };
+    let planner_knows = std::env::var("PLANNER_KNOWS").is_ok_and(|v| v == "1");
     let (gait, fit) = hp::offline(&gait_config)?;
     let mut grid = vec![];
     for &top in &tops {
@@ -54,6 +55,7 @@ fn main() -> anyhow::Result<()> {
             match top_mass {
                 // Keep the top segment's mass (Table I) and derive its inertia for the new length.
                 Some(m) => {
+                    config.top_length = None;
                     config.segments[2].length = top;
                     config.segments[2].mass = Some(m);
                     config.segments[2].inertia = None;
@@ -64,7 +66,7 @@ fn main() -> anyhow::Result<()> {
             let mut options = ht::planner_options(Controller::Ihmpc, horizon);
             options.terminal_hessian_scale = scale;
             options.restart_every_step = restarts;
-            let model = if std::env::var("PLANNER_KNOWS").is_ok() {
+            let model = if planner_knows {
                 plant.clone()
             } else {
                 gait.hopper.clone()

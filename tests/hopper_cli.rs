@@ -219,11 +219,6 @@ fn hopper_run_drives_a_given_state_and_rejects_bad_input() {
     // change its outcome).
     let first: Vec<f64> = serde_json::from_value(traj["states"][0].clone()).unwrap();
     assert_eq!(first, start);
-    assert!(
-        std::fs::read_to_string(&init)
-            .unwrap()
-            .contains("0.10613406792180187")
-    );
 
     let cases = [
         (

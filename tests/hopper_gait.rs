@@ -68,6 +68,7 @@ fn gait_closes_hops_and_beats_standing_still() {
         "{s:?}"
     );
     assert_eq!(g.calibration.last().map(|p| p[1]), Some(s.mean_speed));
+    assert_eq!(g.speed_calibrated, Some(true));
     assert!(g.cost.target_speed > 1.0, "{}", g.cost.target_speed);
     // A hopping gait: steps airborne and steps on the ground, in both cycles.
     for sm in [f, s] {
@@ -91,13 +92,17 @@ fn gait_closes_hops_and_beats_standing_still() {
 
 #[test]
 fn the_paper_cost_as_written_prefers_a_slower_gait() {
+    // One round of calibration is the release under the paper's cost as written, and it
+    // reports that it missed the requested 1 m/s.
     let g = hopper::optimize_gait(&GaitConfig {
-        gait_speed: None,
+        gait_speed_rounds: 1,
         ..GaitConfig::default()
     })
     .unwrap();
     let s = &g.summary;
-    assert!(g.calibration.is_empty() && g.cost.target_speed == 1.0);
+    assert_eq!(g.speed_calibrated, Some(false));
+    assert_eq!(g.calibration, vec![[1.0, s.mean_speed]]);
+    assert_eq!(g.cost.target_speed, 1.0);
     assert!(s.mean_speed > 0.5 && s.mean_speed < 0.9, "{s:?}");
     assert!(s.max_dynamics_residual < 1e-6 && s.airborne_steps >= 5, "{s:?}");
     // Free to choose its speed, it beats the 1 m/s optimum of the same cost.
@@ -427,4 +432,16 @@ fn scaled_terminal_matches_its_derivatives_and_the_value_on_the_cycle() {
             "Hessian column {k}"
         );
     }
+}
+
+#[test]
+fn a_gait_out_of_time_says_it_is_not_calibrated() {
+    let g = hopper::optimize_gait(&GaitConfig {
+        max_seconds: Some(0.05),
+        ..GaitConfig::default()
+    })
+    .unwrap();
+    assert_eq!(g.speed_calibrated, Some(false));
+    assert!(g.calibration.is_empty(), "{:?}", g.calibration);
+    assert!(g.summary.average_cost.is_finite());
 }

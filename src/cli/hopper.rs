@@ -528,6 +528,11 @@ fn run_one(a: &RunArgs) -> Result<()> {
         Some(p) => Hopper::new(HopperConfig::from_file(p)?).context("--plant-config")?,
         None => Hopper::paper(),
     };
+    if let Some(t) = a.torque_limit
+        && !(t.is_finite() && t > 0.0)
+    {
+        bail!("--torque-limit must be positive and finite, got {t}");
+    }
     let mut gait_config = ihmpc::experiments::hopper::GaitConfig::default();
     speed_settings(&mut gait_config, a.target_speed, a.gait_speed);
     let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;

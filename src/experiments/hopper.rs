@@ -457,9 +457,15 @@ pub struct GaitStage {
     pub hopper: Hopper,
     /// The task cost of §VII-B, its target speed calibrated if [`GaitConfig::gait_speed`] is set.
     pub cost: HopperCost,
-    /// Every released cycle of the speed calibration as `(target speed v*, mean speed)`, in
-    /// order; the last is [`GaitStage::cycle`]. Empty without calibration.
+    /// Every completed release of the speed calibration as `(target speed v*, mean speed)`, in
+    /// order; the one closest to [`GaitConfig::gait_speed`] is [`GaitStage::cycle`]. Empty
+    /// without calibration.
     pub calibration: Vec<[f64; 2]>,
+    /// Whether the calibration reached [`GaitConfig::gait_speed`] within its tolerance with a
+    /// completed release (`None`: no calibration asked). `false` means the gait hops at another
+    /// speed: the fixed-speed stage or a release stopped early (time budget, non-finite
+    /// residual), or the rounds ran out.
+    pub speed_calibrated: Option<bool>,
     /// The initial ring.
     pub initial: Ring<NX>,
     /// The limit cycle (after the release of the shift, if any).
@@ -468,7 +474,8 @@ pub struct GaitStage {
     pub fixed_speed_cycle: LimitCycle<NX, NU>,
     /// Summary numbers of the fixed-speed cycle.
     pub fixed_speed_summary: GaitSummary,
-    /// The optimiser's report, stage by stage.
+    /// The optimiser's report, stage by stage: the fixed-speed continuation, then the release
+    /// that gave [`GaitStage::cycle`] (its `seconds` count every release).
     pub report: CycleReport,
     /// Summary numbers of the cycle.
     pub summary: GaitSummary,
@@ -477,8 +484,9 @@ pub struct GaitStage {
 }
 
 impl GaitStage {
-    /// Average per step of the paper's cost as written (target speed 1 m/s, §VII-B) along the
-    /// cycle. Equal to [`GaitSummary::average_cost`] without speed calibration; with it, it is
+    /// Average per step of the paper's cost as written (`HopperCost::paper`: weights 10, 0.1,
+    /// 0.01, target speed 1 m/s, §VII-B) along the cycle. Equal to [`GaitSummary::average_cost`]
+    /// without speed calibration and with the paper's control weight; with calibration, it is
     /// the cost the calibrated gait has in the paper's terms, to compare with
     /// [`GaitStage::fixed_speed_summary`].
     pub fn paper_average_cost(&self) -> f64 {
@@ -551,12 +559,16 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
         })?;
     let fixed_speed_cycle = cycle.clone();
     let fixed_speed_summary = summarize(&hopper, &cycle);
-    let fixed_ok = matches!(
-        report.stop,
-        cycle::StopReason::Completed | cycle::StopReason::ResidualTolerance
-    );
+    let completed = |r: &CycleReport| {
+        matches!(
+            r.stop,
+            cycle::StopReason::Completed | cycle::StopReason::ResidualTolerance
+        )
+    };
+    let fixed_ok = completed(&report);
     let mut cost = cost;
     let mut calibration = Vec::new();
+    let mut speed_calibrated = config.gait_speed.map(|_| false);
     let (cycle, report) = if config.release_lambdas.is_empty() || !fixed_ok {
         (cycle, report)
     } else {
@@ -591,7 +603,11 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
         let mut points = vec![[v, speed_of(&best)]];
         if let Some(goal) = config.gait_speed {
             let mut best_v = v;
-            while points.len() < config.gait_speed_rounds {
+            let out_of_time = |spent: f64| config.max_seconds.is_some_and(|m| spent >= m);
+            // Only a release that completed its continuation is a cycle of its `v*`; one that
+            // stopped early ends the search (its speed says nothing about `v*`).
+            let mut usable = completed(&r2);
+            while usable && points.len() < config.gait_speed_rounds && !out_of_time(spent) {
                 let [vk, sk] = points[points.len() - 1];
                 if (sk - goal).abs() <= config.gait_speed_tolerance {
                     break;
@@ -608,6 +624,10 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
                 v = vk + (goal - sk) / slope;
                 let (c, r) = release(&mut hopper, v, spent)?;
                 spent += r.seconds;
+                usable = completed(&r);
+                if !usable {
+                    break;
+                }
                 points.push([v, speed_of(&c)]);
                 if (speed_of(&c) - goal).abs() < (speed_of(&best) - goal).abs() {
                     best = c;
@@ -617,6 +637,8 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
             }
             cost.target_speed = best_v;
             calibration = points;
+            speed_calibrated =
+                Some(completed(&r2) && (speed_of(&best) - goal).abs() <= config.gait_speed_tolerance);
         }
         let mut stages = report.stages;
         for mut st in r2.stages {
@@ -637,6 +659,7 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
         hopper,
         cost,
         calibration,
+        speed_calibrated,
         initial,
         cycle,
         fixed_speed_cycle,
@@ -785,18 +808,20 @@ where
 }
 
 /// Factor on the terminal Hessians `V~xx(i)` of the hopper's IHMPC
-/// ([`IhmpcOptions::terminal_hessian_scale`]). With the iLQR value models the released cycle's
-/// controls are a saddle of the 10-step planning objective at 12 of the 40 phases (smallest
-/// eigenvalue of its control Hessian -0.47, docs/hopper-ihmpc.md); a factor of 100 makes that
-/// Hessian positive definite at every phase, and IHMPC then holds the gait.
+/// ([`IhmpcOptions::terminal_hessian_scale`]). With the iLQR value models the default cycle's
+/// controls are a saddle of the 10-step planning objective at 14 of the 40 phases (smallest
+/// eigenvalue of its control Hessian -1.34, docs/hopper-ihmpc.md); a factor of 100 leaves one
+/// phase at -4.3e-3 (none on the 0.711 m/s gait of the uncalibrated cost), and IHMPC then holds
+/// the gait in one iteration per step.
 pub const TERMINAL_HESSIAN_SCALE: f64 = 100.0;
 
 /// The hopper's IHMPC settings (§V, §VII-B): the paper's budgets (at most 5 iterations or
 /// 50 ms per step), an iLQR planner (the value models are iLQR fits, [`value_options`]), the
 /// terminal Hessians scaled by [`TERMINAL_HESSIAN_SCALE`], and every step started from the
 /// cheapest of the shifted plan and the two cold-start guesses
-/// ([`IhmpcOptions::restart_every_step`]: without it the hopper stays stuck sitting on the
-/// ground in 13 of 67 lying starts at horizon 10, docs/hopper-ihmpc.md).
+/// ([`IhmpcOptions::restart_every_step`]: on the 0.711 m/s gait of the uncalibrated cost,
+/// without it the hopper stays stuck sitting on the ground in 13 of 67 lying starts at
+/// horizon 10; on the default gait it makes no difference there, docs/hopper-ihmpc.md).
 pub fn ihmpc_options(horizon: usize) -> IhmpcOptions<NU> {
     let mut o = IhmpcOptions::paper(horizon);
     o.ddp.second_order = false;

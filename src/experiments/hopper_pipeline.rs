@@ -185,13 +185,17 @@ pub struct CycleSummary {
     pub target_speed: f64,
     /// The speed calibration, `(v*, mean speed)` per released cycle ([`GaitStage::calibration`]).
     pub calibration: Vec<[f64; 2]>,
+    /// Whether the calibration reached the requested gait speed ([`GaitStage::speed_calibrated`];
+    /// `null`: none asked).
+    pub speed_calibrated: Option<bool>,
     /// `max_i |psi(i)|`.
     pub max_dynamics_residual: f64,
     /// Period (steps).
     pub period_steps: usize,
     /// Everything else about the cycle.
     pub details: GaitSummary,
-    /// The cycle at fixed 1 m/s before the shift was released (§VII-B's target speed).
+    /// The cycle at the fixed shift of [`GaitConfig::speed`] (1 m/s by default) before the shift
+    /// was released.
     pub fixed_speed: GaitSummary,
 }
 
@@ -732,6 +736,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             paper_average_cost: gait.paper_average_cost(),
             target_speed: gait.cost.target_speed,
             calibration: gait.calibration.clone(),
+            speed_calibrated: gait.speed_calibrated,
             max_dynamics_residual: gait.summary.max_dynamics_residual,
             period_steps: gait.summary.steps,
             details: gait.summary.clone(),
