@@ -157,6 +157,21 @@ fn value_models_compare_angles_modulo_a_full_turn() {
     }
 }
 
+/// Start `i` of the pipeline's default recovery set (seed 2011) around `g`, checked to be of
+/// family `kind`.
+fn default_start(g: &hopper::GaitStage, i: usize, kind: StartKind) -> Vector<NX> {
+    let starts = trials::recovery_starts(
+        &g.hopper,
+        &g.cycle.states,
+        &StartDistribution::default(),
+        i + 1,
+        2011,
+    )
+    .unwrap();
+    assert_eq!(starts[i].kind, kind);
+    Vector::<NX>::from_column_slice(&starts[i].state)
+}
+
 #[test]
 fn restarts_from_the_cycle_get_a_sitting_hopper_up() {
     // On the gait of the paper's cost as written (0.71 m/s), start 13 of the default recovery
@@ -174,17 +189,7 @@ fn restarts_from_the_cycle_get_a_sitting_hopper_up() {
         restart_every_step: true,
         torque_limit: None,
     };
-    let starts = trials::recovery_starts(
-        &g.hopper,
-        &g.cycle.states,
-        &StartDistribution::default(),
-        14,
-        2011,
-    )
-    .unwrap();
-    let s = &starts[13];
-    assert_eq!(s.kind, StartKind::Lying);
-    let x = Vector::<NX>::from_column_slice(&s.state);
+    let x = default_start(g, 13, StartKind::Lying);
     let criterion = Criterion::for_gait(g);
     let shift_only = Offline {
         restart_every_step: false,
@@ -226,17 +231,7 @@ fn a_torque_limit_holds_in_every_plan_and_keeps_a_thrown_start_on_the_ground() {
     // Upside-down start 20 of the default set: unbounded, the first plan commands more than
     // 2000 N m and the plant is thrown past the divergence guard; with +-300 N m it gets up.
     let g = gait();
-    let starts = trials::recovery_starts(
-        &g.hopper,
-        &g.cycle.states,
-        &StartDistribution::default(),
-        21,
-        2011,
-    )
-    .unwrap();
-    let s = &starts[20];
-    assert_eq!(s.kind, StartKind::UpsideDown);
-    let x = Vector::<NX>::from_column_slice(&s.state);
+    let x = default_start(g, 20, StartKind::UpsideDown);
     let criterion = Criterion::for_gait(g);
     let (run, thrown) = offline()
         .trial(&g.hopper, Controller::Ihmpc, 10, &x, 500, &[], &criterion)

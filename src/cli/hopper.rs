@@ -39,19 +39,8 @@ struct PipelineArgs {
     /// Planning horizon (steps).
     #[arg(long)]
     horizon: Option<usize>,
-    /// Fix the target speed `v*` of the task cost (m/s) instead of calibrating it to the gait
-    /// speed; 1 is the paper's cost as written, whose optimal gait on this model hops at
-    /// 0.71 m/s.
-    #[arg(long, conflicts_with = "gait_speed")]
-    target_speed: Option<f64>,
-    /// Mean speed of the gait (m/s; default 1, the paper's task): the cost's target speed is
-    /// calibrated so that the optimal gait hops at it.
-    #[arg(long)]
-    gait_speed: Option<f64>,
-    /// Bound both hinge torques of every plan to +-T N m (an actuator's limit; the paper has
-    /// none).
-    #[arg(long)]
-    torque_limit: Option<f64>,
+    #[command(flatten)]
+    task: TaskArgs,
     /// Skip the filmstrips and animations.
     #[arg(long)]
     no_figures: bool,
@@ -116,17 +105,40 @@ struct RunArgs {
     /// cheapest of it and two guesses from the cycle.
     #[arg(long)]
     no_restarts: bool,
+    #[command(flatten)]
+    task: TaskArgs,
+}
+
+/// The task's speed and the planners' torque bound, shared by the pipeline and `run`.
+#[derive(Args, Debug)]
+struct TaskArgs {
     /// Fix the target speed `v*` of the task cost (m/s) for the cycle and the planner instead of
-    /// calibrating it to the gait speed (1: the paper's cost as written).
+    /// calibrating it to the gait speed; 1 is the paper's cost as written, whose optimal gait on
+    /// this model hops at 0.71 m/s.
     #[arg(long, conflicts_with = "gait_speed")]
     target_speed: Option<f64>,
-    /// Mean speed of the gait (m/s; default 1): the cost's target speed is calibrated so that
-    /// the optimal gait hops at it.
+    /// Mean speed of the gait (m/s; default 1, the paper's task): the cost's target speed is
+    /// calibrated so that the optimal gait hops at it.
     #[arg(long)]
     gait_speed: Option<f64>,
-    /// Bound both hinge torques of every plan to +-T N m (the paper has none).
+    /// Bound both hinge torques of every plan to +-T N m (an actuator's limit; the paper has
+    /// none).
     #[arg(long)]
     torque_limit: Option<f64>,
+}
+
+impl TaskArgs {
+    /// `--target-speed` fixes the cost's target (no calibration); `--gait-speed` sets the speed
+    /// the calibration aims at.
+    fn apply(&self, gait: &mut ihmpc::experiments::hopper::GaitConfig) {
+        if let Some(v) = self.target_speed {
+            gait.target_speed = v;
+            gait.gait_speed = None;
+        }
+        if let Some(v) = self.gait_speed {
+            gait.gait_speed = Some(v);
+        }
+    }
 }
 
 /// Where the model comes from.
@@ -471,9 +483,9 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
     if let Some(h) = a.horizon {
         config.horizon = h;
     }
-    speed_settings(&mut config.gait, a.target_speed, a.gait_speed);
-    if a.torque_limit.is_some() {
-        config.torque_limit = a.torque_limit;
+    a.task.apply(&mut config.gait);
+    if a.task.torque_limit.is_some() {
+        config.torque_limit = a.task.torque_limit;
     }
     config.figures &= !a.no_figures;
     config.restart_every_step &= !a.no_restarts;
@@ -528,13 +540,13 @@ fn run_one(a: &RunArgs) -> Result<()> {
         Some(p) => Hopper::new(HopperConfig::from_file(p)?).context("--plant-config")?,
         None => Hopper::paper(),
     };
-    if let Some(t) = a.torque_limit
+    if let Some(t) = a.task.torque_limit
         && !(t.is_finite() && t > 0.0)
     {
         bail!("--torque-limit must be positive and finite, got {t}");
     }
     let mut gait_config = ihmpc::experiments::hopper::GaitConfig::default();
-    speed_settings(&mut gait_config, a.target_speed, a.gait_speed);
+    a.task.apply(&mut gait_config);
     let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
     if (plant.time_step() - gait.hopper.time_step()).abs() > 1e-15 {
         bail!(
@@ -551,7 +563,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
         gait: &gait,
         value: &fit.value,
         restart_every_step: !a.no_restarts,
-        torque_limit: a.torque_limit,
+        torque_limit: a.task.torque_limit,
     };
     let steps = ((a.seconds / plant.time_step()).round() as usize).max(1);
     let criterion = Criterion::for_gait(&gait);
@@ -568,7 +580,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
         "controller": format!("{:?}", a.controller).to_lowercase(),
         "horizon": a.horizon,
         "restart_every_step": !a.no_restarts,
-        "torque_limit": a.torque_limit,
+        "torque_limit": a.task.torque_limit,
         "target_speed": gait.cost.target_speed,
         "gait_speed": gait_config.gait_speed,
         "seconds": a.seconds,
@@ -587,20 +599,4 @@ fn run_one(a: &RunArgs) -> Result<()> {
     }
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
-}
-
-/// `--target-speed` fixes the cost's target (no calibration); `--gait-speed` sets the speed the
-/// calibration aims at.
-fn speed_settings(
-    gait: &mut ihmpc::experiments::hopper::GaitConfig,
-    target: Option<f64>,
-    speed: Option<f64>,
-) {
-    if let Some(v) = target {
-        gait.target_speed = v;
-        gait.gait_speed = None;
-    }
-    if let Some(v) = speed {
-        gait.gait_speed = Some(v);
-    }
 }
