@@ -63,11 +63,7 @@ fn ihmpc_recovers_from_a_mild_perturbation_and_plain_mpc_falls() {
 #[test]
 fn an_upside_down_start_gets_up_and_hops() {
     let g = gait();
-    let starts =
-        trials::recovery_starts(&g.hopper, &g.cycle.states, &StartDistribution::default(), 3, 2011).unwrap();
-    let s = &starts[2];
-    assert_eq!(s.kind, StartKind::UpsideDown);
-    let x = Vector::<NX>::from_column_slice(&s.state);
+    let x = default_start(g, 2, StartKind::UpsideDown);
     assert!((x[2] - std::f64::consts::PI).abs() < 0.5);
     assert!(g.hopper.clearance(&x) > 0.29);
     let (_, o) = offline()
