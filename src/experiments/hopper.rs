@@ -600,13 +600,17 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
         let mut v = config.target_speed;
         let (mut best, mut r2) = release(&mut hopper, v, report.seconds)?;
         let mut spent = report.seconds + r2.seconds;
-        let mut points = vec![[v, speed_of(&best)]];
         if let Some(goal) = config.gait_speed {
             let mut best_v = v;
             let out_of_time = |spent: f64| config.max_seconds.is_some_and(|m| spent >= m);
             // Only a release that completed its continuation is a cycle of its `v*`; one that
             // stopped early ends the search (its speed says nothing about `v*`).
             let mut usable = completed(&r2);
+            let mut points = if usable {
+                vec![[v, speed_of(&best)]]
+            } else {
+                vec![]
+            };
             while usable && points.len() < config.gait_speed_rounds && !out_of_time(spent) {
                 let [vk, sk] = points[points.len() - 1];
                 if (sk - goal).abs() <= config.gait_speed_tolerance {
@@ -618,7 +622,8 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
                     1 => 1.0,
                     n => {
                         let [vp, sp] = points[n - 2];
-                        ((sk - sp) / (vk - vp)).clamp(0.25, 4.0)
+                        let s = (sk - sp) / (vk - vp);
+                        if s.is_finite() { s.clamp(0.25, 4.0) } else { 1.0 }
                     }
                 };
                 v = vk + (goal - sk) / slope;
