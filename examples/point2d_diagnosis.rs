@@ -34,7 +34,7 @@ use ihmpc::controller::{CycleTerminal, Ihmpc, IhmpcOptions};
 use ihmpc::ddp::{ControlLimits, Ddp, DdpOptions, WarmStart};
 use ihmpc::experiments::point2d::{self, Point2dConfig};
 use ihmpc::mdp;
-use ihmpc::model::{Dynamics, Matrix, RunningCost, TerminalCost, Vector};
+use ihmpc::model::{Dynamics, RunningCost, TerminalCost, Vector};
 use ihmpc::systems::point2d::Point2d;
 use ihmpc::value::{self, ValueFitOptions, ValueModel};
 use rayon::prelude::*;
@@ -69,19 +69,6 @@ fn bands(ok: &[bool], dist: &[f64], edges: &[f64]) -> String {
         from = to;
     }
     out.join("  ")
-}
-
-/// Spectral radius of `prod_i (f_x(i) + f_u(i) K(i))` around the cycle.
-fn closed_loop_radius(p: &Point2d, m: &ValueModel<2, 1>) -> f64 {
-    let mut a = Matrix::<2, 2>::identity();
-    for i in 0..m.len() {
-        let lin = p.linearize(&m.states[i], &m.controls[i]);
-        a = (lin.fx + lin.fu * m.gains[i]) * a;
-    }
-    a.complex_eigenvalues()
-        .iter()
-        .map(|z| z.norm())
-        .fold(0.0, f64::max)
 }
 
 /// Largest entry of the gradient and Hessian differences of two model sets.
@@ -139,15 +126,15 @@ fn value_fits(
                 "  least squares from zero models: relative mismatch {:.2e}, converged {}, Hessians {h:.2e} from the fit started from the convexified models, closed-loop spectral radius {:.3e}",
                 rep.relative_mismatch,
                 rep.converged,
-                closed_loop_radius(p, &m)
+                point2d::closed_loop_radius(p, &m)
             );
         }
         Err(e) => println!("  least squares from zero models: {e}"),
     }
     println!(
         "  closed-loop spectral radius: least squares {:.4}, convexified backward integration {:.4}",
-        closed_loop_radius(p, ls),
-        closed_loop_radius(p, &bi)
+        point2d::closed_loop_radius(p, ls),
+        point2d::closed_loop_radius(p, &bi)
     );
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! models satisfy the backward step, and they satisfy the average-cost Bellman equation (7)
 //! near the cycle to third order in the distance from it.
 
-use ihmpc::experiments::point2d::{Point2dConfig, run_cycle, run_value};
+use ihmpc::experiments::point2d::{Point2dConfig, closed_loop_radius, run_cycle, run_value};
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::{self, ValueFitOptions, ValueModel};
 
@@ -85,20 +85,6 @@ fn backward_integration_of_the_exact_models_diverges_here_and_is_reported() {
         Ok(r) => assert!(r.mismatch_norm.is_finite()),
     }
     assert!(v.model.vxx.iter().all(|h| h.iter().all(|x| x.is_finite())));
-}
-
-/// Spectral radius of the closed-loop monodromy `prod_i (f_x(i) + f_u(i) K(i))` of a model's
-/// locally-linear feedback around the cycle.
-fn closed_loop_radius(p: &ihmpc::systems::point2d::Point2d, m: &ValueModel<2, 1>) -> f64 {
-    let mut a = ihmpc::model::Matrix::<2, 2>::identity();
-    for i in 0..m.len() {
-        let lin = p.linearize(&m.states[i], &m.controls[i]);
-        a = (lin.fx + lin.fu * m.gains[i]) * a;
-    }
-    a.complex_eigenvalues()
-        .iter()
-        .map(|z| z.norm())
-        .fold(0.0, f64::max)
 }
 
 #[test]

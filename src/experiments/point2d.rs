@@ -441,6 +441,21 @@ pub struct CycleSummary {
     pub distance_to_mdp_cycle_max: f64,
 }
 
+/// Spectral radius of the closed-loop monodromy `prod_i (f_x(i) + f_u(i) K(i))` of the
+/// locally-linear feedback policy of `value` (Fig. 3B, eq. 12's gains) once around the cycle:
+/// below 1, the policy is a locally stable controller of the cycle.
+pub fn closed_loop_radius(model: &Point2d, value: &ValueModel<2, 1>) -> f64 {
+    let mut a = crate::model::Matrix::<2, 2>::identity();
+    for i in 0..value.len() {
+        let lin = model.linearize(&value.states[i], &value.controls[i]);
+        a = (lin.fx + lin.fu * value.gains[i]) * a;
+    }
+    a.complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max)
+}
+
 /// Summarise any closed trajectory against the MDP's cycle.
 pub fn cycle_summary<M: Dynamics<2, 1> + RunningCost<2, 1>>(
     model: &M,
