@@ -21,6 +21,7 @@ pub mod error;
 pub mod experiments;
 pub mod io;
 pub mod linalg;
+pub mod live;
 pub mod mdp;
 pub mod model;
 pub mod plot;

@@ -353,3 +353,56 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
     assert!(!ok && err.contains("--gait-speed"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn hopper_live_serves_the_page_and_the_api_then_exits() {
+    use std::io::{BufRead, BufReader, Read};
+    let mut child = ihmpc()
+        .args(["hopper", "live", "--port", "0", "--paused", "--exit-after", "20"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn ihmpc");
+    let mut lines = BufReader::new(child.stdout.take().expect("stdout")).lines();
+    let first = lines.next().expect("a first line").expect("readable");
+    let addr = first
+        .strip_prefix("live view: http://")
+        .and_then(|a| a.strip_suffix('/'))
+        .unwrap_or_else(|| panic!("unexpected first line {first:?}"))
+        .to_string();
+    let get = |raw: &str| -> String {
+        let mut s = std::net::TcpStream::connect(&addr).expect("connect");
+        s.write_all(raw.as_bytes()).expect("send");
+        let mut text = String::new();
+        s.read_to_string(&mut text).expect("read");
+        text
+    };
+    let page = get("GET / HTTP/1.1\r\n\r\n");
+    assert!(page.starts_with("HTTP/1.1 200") && page.contains("<canvas"));
+    let state = get("POST /api/step?n=3 HTTP/1.1\r\n\r\n");
+    let body = state.split_once("\r\n\r\n").expect("a body").1;
+    let s: serde_json::Value = serde_json::from_str(body).expect("JSON");
+    assert_eq!(s["status"], "paused");
+    assert_eq!(s["step"], 3);
+    child.kill().expect("stop the server");
+    let _ = child.wait();
+
+    let (ok, _, err) = run_ihmpc(&["hopper", "live", "--horizon", "0"]);
+    assert!(!ok && err.contains("--horizon"), "{err}");
+    let (ok, _, err) = run_ihmpc(&["hopper", "live", "--exit-after=-1"]);
+    assert!(!ok && err.contains("--exit-after"), "{err}");
+    let (ok, _, err) = run_ihmpc(&["hopper", "live", "--host", "no such host", "--port", "1"]);
+    assert!(!ok && err.contains("--host"), "{err}");
+}
+
+#[test]
+fn hopper_live_stops_by_itself_after_exit_after() {
+    let started = std::time::Instant::now();
+    let out = ihmpc()
+        .args(["hopper", "live", "--port", "0", "--exit-after", "0.5"])
+        .output()
+        .expect("spawn ihmpc");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("live view: http://127.0.0.1:"));
+    assert!(started.elapsed().as_secs() < 60);
+}

@@ -63,6 +63,36 @@ enum HopperCommand {
     Draw(DrawArgs),
     /// Run a controller from a given initial state: trajectory, outcome and figures.
     Run(RunArgs),
+    /// Live view in the browser: IHMPC drives the hopper in real time; push it, throw it
+    /// upside down, switch to plain MPC, lengthen the plant's top segment.
+    Live(LiveArgs),
+}
+
+#[derive(Args, Debug)]
+struct LiveArgs {
+    /// Address to listen on (local only by default).
+    #[arg(long, default_value = "127.0.0.1")]
+    host: String,
+    /// Port (0: any free port; the address is printed).
+    #[arg(long, default_value_t = 8000)]
+    port: u16,
+    /// Planning horizon (steps).
+    #[arg(long, default_value_t = 10)]
+    horizon: usize,
+    /// Seed of the drawn starts (perturbed, lying, upside down).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Start with the clock paused (advance with the page's step button or `POST /api/step`).
+    #[arg(long)]
+    paused: bool,
+    /// Stop serving after this many seconds of wall-clock time (default: until interrupted).
+    #[arg(long)]
+    exit_after: Option<f64>,
+    /// Warm-start every step from the shifted plan only (the paper's MPC).
+    #[arg(long)]
+    no_restarts: bool,
+    #[command(flatten)]
+    task: TaskArgs,
 }
 
 /// The planner of `ihmpc hopper run`.
@@ -230,10 +260,11 @@ pub fn run(args: HopperArgs) -> Result<()> {
         Some(HopperCommand::Step(a)) => step(&a),
         Some(HopperCommand::Draw(a)) => draw(&a),
         Some(HopperCommand::Run(a)) => run_one(&a),
+        Some(HopperCommand::Live(a)) => live(&a),
         None => match args.out {
             Some(out) => pipeline(&args.pipeline, &out),
             None => bail!(
-                "missing --out DIR or a subcommand: one of model, step, draw, run (see `ihmpc hopper --help`)"
+                "missing --out DIR or a subcommand: one of model, step, draw, run, live (see `ihmpc hopper --help`)"
             ),
         },
     }
@@ -599,4 +630,56 @@ fn run_one(a: &RunArgs) -> Result<()> {
     }
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
+}
+
+fn live(a: &LiveArgs) -> Result<()> {
+    use ihmpc::live::hopper::{self as lh, HopperLive, LiveOptions};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    if a.horizon == 0 {
+        bail!("--horizon must be at least 1");
+    }
+    if let Some(t) = a.exit_after
+        && !(t.is_finite() && t > 0.0)
+    {
+        bail!("--exit-after must be positive and finite, got {t}");
+    }
+    if let Some(t) = a.task.torque_limit
+        && !(t.is_finite() && t > 0.0)
+    {
+        bail!("--torque-limit must be positive and finite, got {t}");
+    }
+    let listener = std::net::TcpListener::bind((a.host.as_str(), a.port))
+        .with_context(|| format!("--host/--port: cannot listen on {}:{}", a.host, a.port))?;
+    let mut gait_config = ihmpc::experiments::hopper::GaitConfig::default();
+    a.task.apply(&mut gait_config);
+    eprintln!("optimising the limit cycle and fitting the value function ...");
+    let (gait, fit) =
+        ihmpc::experiments::hopper_pipeline::offline(&gait_config).context("offline stages failed")?;
+    let options = LiveOptions {
+        horizon: a.horizon,
+        restart_every_step: !a.no_restarts,
+        torque_limit: a.task.torque_limit,
+        seed: a.seed,
+    };
+    let mut session = HopperLive::new(gait, &fit, options)?;
+    if a.paused {
+        session.set_clock(Some(true), None)?;
+    }
+    let addr = listener.local_addr().context("reading the listening address")?;
+    println!("live view: http://{addr}/");
+    std::io::stdout().flush()?;
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        if let Some(t) = a.exit_after {
+            let stop = &stop;
+            scope.spawn(move || {
+                let end = Instant::now() + std::time::Duration::from_secs_f64(t);
+                while !stop.load(Ordering::Relaxed) && Instant::now() < end {
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                stop.store(true, Ordering::Relaxed);
+            });
+        }
+        lh::serve(&listener, session, true, &stop).context("serving the live view")
+    })
 }

@@ -423,6 +423,20 @@ pub fn recovery_starts(
     n: usize,
     seed: u64,
 ) -> Result<Vec<RecoveryStart>> {
+    (0..n)
+        .map(|i| recovery_start(hopper, cycle_states, dist, i, seed))
+        .collect()
+}
+
+/// Trial `i` of [`recovery_starts`] alone (family `i mod 3`, its own generator seeded with
+/// `(seed, i)`).
+pub fn recovery_start(
+    hopper: &Hopper,
+    cycle_states: &[Vector<NX>],
+    dist: &StartDistribution,
+    i: usize,
+    seed: u64,
+) -> Result<RecoveryStart> {
     dist.validate()?;
     if cycle_states.is_empty() {
         return Err(Error::invalid("cycle", "no cycle states to perturb"));
@@ -435,52 +449,47 @@ pub fn recovery_starts(
         }
     };
     let gauss = |rng: &mut StdRng| -> f64 { StandardNormal.sample(rng) };
-    let mut starts = Vec::with_capacity(n);
-    for i in 0..n {
-        let mut rng = StdRng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let kind = [StartKind::Perturbed, StartKind::Lying, StartKind::UpsideDown][i % 3];
-        let a = dist.angle_noise;
-        let mut x = Vector::<NX>::zeros();
-        match kind {
-            StartKind::Perturbed => {
-                let p =
-                    (uniform(&mut rng, 0.0, cycle_states.len() as f64) as usize).min(cycle_states.len() - 1);
-                x = cycle_states[p];
-                for k in 2..5 {
-                    x[k] += uniform(&mut rng, -a, a);
-                }
-                for k in 5..NX {
-                    x[k] += dist.velocity_std * gauss(&mut rng);
-                }
+    let mut rng = StdRng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let kind = [StartKind::Perturbed, StartKind::Lying, StartKind::UpsideDown][i % 3];
+    let a = dist.angle_noise;
+    let mut x = Vector::<NX>::zeros();
+    match kind {
+        StartKind::Perturbed => {
+            let p = (uniform(&mut rng, 0.0, cycle_states.len() as f64) as usize).min(cycle_states.len() - 1);
+            x = cycle_states[p];
+            for k in 2..5 {
+                x[k] += uniform(&mut rng, -a, a);
             }
-            StartKind::Lying | StartKind::UpsideDown => {
-                let base = match kind {
-                    StartKind::Lying if uniform(&mut rng, 0.0, 1.0) < 0.5 => PI / 2.0,
-                    StartKind::Lying => -PI / 2.0,
-                    _ => PI,
-                };
-                x[2] = base + uniform(&mut rng, -a, a);
-                x[3] = uniform(&mut rng, -PI, PI);
-                x[4] = uniform(&mut rng, -PI, PI);
-                for k in 5..NX {
-                    x[k] = dist.velocity_std * gauss(&mut rng);
-                }
-                let r = if kind == StartKind::Lying {
-                    dist.lying_clearance
-                } else {
-                    dist.air_clearance
-                };
-                let target = uniform(&mut rng, r[0], r[1]);
-                x[1] += target - hopper.clearance(&x);
+            for k in 5..NX {
+                x[k] += dist.velocity_std * gauss(&mut rng);
             }
         }
-        starts.push(RecoveryStart {
-            index: i,
-            kind,
-            state: std::array::from_fn(|k| x[k]),
-        });
+        StartKind::Lying | StartKind::UpsideDown => {
+            let base = match kind {
+                StartKind::Lying if uniform(&mut rng, 0.0, 1.0) < 0.5 => PI / 2.0,
+                StartKind::Lying => -PI / 2.0,
+                _ => PI,
+            };
+            x[2] = base + uniform(&mut rng, -a, a);
+            x[3] = uniform(&mut rng, -PI, PI);
+            x[4] = uniform(&mut rng, -PI, PI);
+            for k in 5..NX {
+                x[k] = dist.velocity_std * gauss(&mut rng);
+            }
+            let r = if kind == StartKind::Lying {
+                dist.lying_clearance
+            } else {
+                dist.air_clearance
+            };
+            let target = uniform(&mut rng, r[0], r[1]);
+            x[1] += target - hopper.clearance(&x);
+        }
     }
-    Ok(starts)
+    Ok(RecoveryStart {
+        index: i,
+        kind,
+        state: std::array::from_fn(|k| x[k]),
+    })
 }
 
 /// The offline results a closed-loop experiment needs: the gait (plant, cost, cycle) and the

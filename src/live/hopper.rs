@@ -1,0 +1,621 @@
+//! The hopper's live view: IHMPC (§V, or plain MPC, §IV) drives the plant of §VII-B in real
+//! time while a browser page draws it and lets the user push it, throw it to the ground or
+//! upside down, switch the planner, lengthen the plant's top segment (the model error of §VII-C,
+//! the planner keeping the nominal model), pause, single-step and slow time down.
+//!
+//! [`HopperLive`] is the session (plant, planner, state, the last step's numbers); [`route`]
+//! maps the HTTP API onto it; [`serve`] runs the page, the API and the real-time clock.
+//!
+//! API (every parameter in the query string; every answer JSON, errors as `{"error": ...}`
+//! naming the parameter, status 400, 404, 405 or 409):
+//! - `GET /`: the page;
+//! - `GET /api/state`: a [`Snapshot`];
+//! - `POST /api/push?dvx=&dvz=`: add `(dvx, dvz)` m/s to the centre-of-mass velocity;
+//! - `POST /api/reset?start=cycle|perturbed|lying|upside_down`: restart from the cycle's first
+//!   state or from the next seeded draw of that family of the recovery experiment;
+//! - `POST /api/controller?name=ihmpc|mpc`;
+//! - `POST /api/plant?top_length=`: the plant's top segment (m), mass by the density rule;
+//! - `POST /api/clock?paused=true|false&rate=`: pause or run, at `rate` times real time;
+//! - `POST /api/step?n=`: advance `n` control steps now (paused or not).
+
+use super::http::{self, Request, Response};
+use crate::controller::Ihmpc;
+use crate::error::{Error, Result};
+use crate::experiments::hopper::{GaitStage, ValueStage};
+use crate::experiments::hopper_trials::{
+    Controller, DIVERGED_SPEED, Offline, StartDistribution, StartKind, recovery_start,
+};
+use crate::model::{RunningCost, Vector};
+use crate::systems::hopper::dynamics::{NC, SPHERES};
+use crate::systems::hopper::{ContactImpulse, Hopper, HopperCost, NU, NX};
+use crate::value::ValueModel;
+use serde::Serialize;
+use std::net::TcpListener;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The page, one self-contained HTML file (canvas drawing, controls, polling).
+pub const PAGE: &str = include_str!("hopper.html");
+
+/// Largest push accepted per component (m/s).
+pub const MAX_PUSH: f64 = 20.0;
+/// Largest clock rate accepted (times real time).
+pub const MAX_RATE: f64 = 10.0;
+/// Most steps one `/api/step` call may advance.
+pub const MAX_STEPS_PER_CALL: usize = 5000;
+
+/// Planner settings of a live session.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LiveOptions {
+    /// Planning horizon (control steps; the paper: 10).
+    pub horizon: usize,
+    /// [`crate::controller::IhmpcOptions::restart_every_step`].
+    pub restart_every_step: bool,
+    /// Symmetric torque bound of the plans (N m), or none (the paper).
+    pub torque_limit: Option<f64>,
+    /// Seed of the random starts ([`recovery_start`]).
+    pub seed: u64,
+}
+
+impl Default for LiveOptions {
+    fn default() -> Self {
+        LiveOptions {
+            horizon: 10,
+            restart_every_step: true,
+            torque_limit: None,
+            seed: 1,
+        }
+    }
+}
+
+/// Where [`HopperLive::reset`] puts the hopper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LiveStart {
+    /// The cycle's first state.
+    Cycle,
+    /// The next seeded draw of one family of the recovery starts.
+    Drawn(StartKind),
+}
+
+impl LiveStart {
+    /// Parse `cycle`, `perturbed`, `lying` or `upside_down`.
+    pub fn parse(name: &str) -> Result<Self> {
+        Ok(match name {
+            "cycle" => LiveStart::Cycle,
+            "perturbed" => LiveStart::Drawn(StartKind::Perturbed),
+            "lying" => LiveStart::Drawn(StartKind::Lying),
+            "upside_down" => LiveStart::Drawn(StartKind::UpsideDown),
+            _ => {
+                return Err(Error::invalid(
+                    "start",
+                    format!("unknown start {name:?}; one of cycle, perturbed, lying, upside_down"),
+                ));
+            }
+        })
+    }
+}
+
+/// Whether the clock advances the session.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    /// The clock steps the plant.
+    Running,
+    /// Stopped by the user; `/api/step` still advances.
+    Paused,
+    /// The plant's state left the finite range (or passed [`DIVERGED_SPEED`]); the last good
+    /// state is kept until a reset.
+    Diverged,
+}
+
+/// Everything the page draws, as of the last step.
+#[derive(Clone, Debug, Serialize)]
+pub struct Snapshot {
+    /// Simulated time since the last reset (s).
+    pub time: f64,
+    /// Control steps since the last reset.
+    pub step: usize,
+    /// Clock status.
+    pub status: Status,
+    /// Clock rate (times real time).
+    pub rate: f64,
+    /// The plant state (layout of [`crate::systems::hopper::STATE_LAYOUT`]).
+    pub state: [f64; NX],
+    /// The control applied in the last step (N m).
+    pub control: [f64; NU],
+    /// The plant's chain points `(x, z)` (m), foot's lower end to the top.
+    pub points: [[f64; 2]; 4],
+    /// The plant's capsule radii (m).
+    pub radii: [f64; 3],
+    /// The planner's predicted states over its horizon, as chain points of the planner's model.
+    pub plan: Vec<[[f64; 2]; 4]>,
+    /// Centre of mass `(x, z)` (m).
+    pub com: [f64; 2],
+    /// Centre-of-mass velocity `(vx, vz)` (m/s).
+    pub com_velocity: [f64; 2],
+    /// Mean horizontal COM speed over the last cycle period (or since the reset, if shorter).
+    pub mean_speed: f64,
+    /// The limit cycle's mean speed (m/s).
+    pub cycle_speed: f64,
+    /// The task cost of the last step (evaluated on the plant).
+    pub cost: f64,
+    /// The cycle's average cost per step.
+    pub cycle_cost: f64,
+    /// DDP iterations of the last planning call.
+    pub iterations: usize,
+    /// Wall-clock time of the last planning call (ms).
+    pub plan_ms: f64,
+    /// Planning calls that failed since the reset (the previous plan was kept).
+    pub failed_plans: usize,
+    /// Phase of the cycle point nearest to the plan's end.
+    pub phase: usize,
+    /// `ihmpc` or `mpc`.
+    pub controller: Controller,
+    /// Planning horizon (steps).
+    pub horizon: usize,
+    /// The plant's top-segment length (m).
+    pub top_length: f64,
+    /// The planner's top-segment length (m).
+    pub nominal_top_length: f64,
+    /// Ground forces of the last step on the touching end spheres: `[x, normal, tangential]`
+    /// (m, N, N; the step's impulse over its duration).
+    pub contacts: Vec<[f64; 3]>,
+}
+
+/// One live session: the offline results, the plant, the planner and the plant's state.
+pub struct HopperLive {
+    gait: GaitStage,
+    value: ValueModel<NX, NU>,
+    options: LiveOptions,
+    plant: Hopper,
+    plant_cost: HopperCost,
+    controller: Controller,
+    planner: Ihmpc<Hopper, HopperCost, NX, NU>,
+    x: Vector<NX>,
+    step: usize,
+    u: Vector<NU>,
+    iterations: usize,
+    plan_seconds: f64,
+    failed_plans: usize,
+    cost: f64,
+    impulses: [ContactImpulse; NC],
+    /// Horizontal COM speeds of the last period, a ring.
+    speeds: Vec<f64>,
+    draws: usize,
+    status: Status,
+    rate: f64,
+}
+
+impl HopperLive {
+    /// A session on the offline results, the plant the nominal model, starting on the cycle,
+    /// running at real time under IHMPC.
+    pub fn new(gait: GaitStage, fit: &ValueStage, options: LiveOptions) -> Result<Self> {
+        if options.horizon == 0 {
+            return Err(Error::invalid("horizon", "must be at least 1"));
+        }
+        let offline = Offline {
+            gait: &gait,
+            value: &fit.value,
+            restart_every_step: options.restart_every_step,
+            torque_limit: options.torque_limit,
+        };
+        let planner = offline.planner(Controller::Ihmpc, options.horizon)?;
+        let x = gait.cycle.states[0];
+        let plant = gait.hopper.clone();
+        let plant_cost = gait.cost.clone();
+        let period = gait.cycle.states.len().max(1);
+        Ok(HopperLive {
+            value: fit.value.clone(),
+            options,
+            plant,
+            plant_cost,
+            controller: Controller::Ihmpc,
+            planner,
+            x,
+            step: 0,
+            u: Vector::<NU>::zeros(),
+            iterations: 0,
+            plan_seconds: 0.0,
+            failed_plans: 0,
+            cost: 0.0,
+            impulses: [ContactImpulse::default(); NC],
+            speeds: vec![0.0; period],
+            draws: 0,
+            status: Status::Running,
+            rate: 1.0,
+            gait,
+        })
+    }
+
+    /// The plant's current state.
+    pub fn state(&self) -> &Vector<NX> {
+        &self.x
+    }
+
+    /// The plant.
+    pub fn plant(&self) -> &Hopper {
+        &self.plant
+    }
+
+    /// Clock status.
+    pub fn status(&self) -> Status {
+        self.status
+    }
+
+    /// Clock rate (times real time).
+    pub fn rate(&self) -> f64 {
+        self.rate
+    }
+
+    /// One control step: plan from the current state (one warm-started call), apply the
+    /// policy's control, step the plant. A plant state that is not finite or moves faster than
+    /// [`DIVERGED_SPEED`] is not taken: the session keeps the last good state, turns
+    /// [`Status::Diverged`] and refuses to step until a reset.
+    pub fn advance(&mut self) -> Result<()> {
+        if self.status == Status::Diverged {
+            return Err(Error::Solver {
+                solver: "the live simulation",
+                reason: "the plant diverged; reset it".into(),
+            });
+        }
+        let clock = Instant::now();
+        match self.planner.plan(&self.x) {
+            Ok(s) => self.iterations = s.iterations,
+            Err(_) => {
+                self.iterations = 0;
+                self.failed_plans += 1;
+            }
+        }
+        self.plan_seconds = clock.elapsed().as_secs_f64();
+        let u = self.planner.action(&self.x);
+        let report = self.plant.step_report(&self.x, &u);
+        let next = report.next;
+        if !(next.iter().all(|v| v.is_finite()) && next.fixed_rows::<5>(5).amax() <= DIVERGED_SPEED) {
+            self.status = Status::Diverged;
+            return Err(Error::Solver {
+                solver: "the live simulation",
+                reason: format!("the plant diverged at step {}; reset it", self.step + 1),
+            });
+        }
+        self.cost = self.plant_cost.cost(&self.x, &u);
+        self.u = u;
+        self.impulses = report.impulses;
+        self.x = next;
+        let period = self.speeds.len();
+        self.speeds[self.step % period] = self.plant.com(&self.x).1[0];
+        self.step += 1;
+        Ok(())
+    }
+
+    /// Advance `n` control steps (at most [`MAX_STEPS_PER_CALL`]).
+    pub fn advance_by(&mut self, n: usize) -> Result<()> {
+        if n == 0 || n > MAX_STEPS_PER_CALL {
+            return Err(Error::invalid(
+                "n",
+                format!("must be between 1 and {MAX_STEPS_PER_CALL}, got {n}"),
+            ));
+        }
+        for _ in 0..n {
+            self.advance()?;
+        }
+        Ok(())
+    }
+
+    /// Add `dv = (dvx, dvz)` (m/s) to the centre-of-mass velocity, as an impulse through the
+    /// centre of mass (the pushes of the recovery experiment, [`crate::experiments::hopper_trials::Push`]).
+    pub fn push(&mut self, dv: [f64; 2]) -> Result<()> {
+        for (name, v) in [("dvx", dv[0]), ("dvz", dv[1])] {
+            if !(v.is_finite() && v.abs() <= MAX_PUSH) {
+                return Err(Error::invalid(
+                    name,
+                    format!("must be finite and at most {MAX_PUSH} m/s in size, got {v}"),
+                ));
+            }
+        }
+        self.x[5] += dv[0];
+        self.x[6] += dv[1];
+        Ok(())
+    }
+
+    /// Restart from `start`: the planner forgets its warm start, the clock keeps its status
+    /// (a diverged session runs again).
+    pub fn reset(&mut self, start: LiveStart) -> Result<()> {
+        let x = match start {
+            LiveStart::Cycle => self.gait.cycle.states[0],
+            LiveStart::Drawn(kind) => {
+                let family = match kind {
+                    StartKind::Perturbed => 0,
+                    StartKind::Lying => 1,
+                    StartKind::UpsideDown => 2,
+                };
+                let s = recovery_start(
+                    &self.plant,
+                    &self.gait.cycle.states,
+                    &StartDistribution::default(),
+                    3 * self.draws + family,
+                    self.options.seed,
+                )?;
+                self.draws += 1;
+                Vector::<NX>::from_column_slice(&s.state)
+            }
+        };
+        self.x = x;
+        self.step = 0;
+        self.u = Vector::<NU>::zeros();
+        self.iterations = 0;
+        self.plan_seconds = 0.0;
+        self.failed_plans = 0;
+        self.cost = 0.0;
+        self.impulses = [ContactImpulse::default(); NC];
+        self.speeds.iter_mut().for_each(|v| *v = 0.0);
+        self.planner.reset();
+        if self.status == Status::Diverged {
+            self.status = Status::Running;
+        }
+        Ok(())
+    }
+
+    /// Switch the planner (a fresh one, with the session's options).
+    pub fn set_controller(&mut self, controller: Controller) -> Result<()> {
+        let offline = Offline {
+            gait: &self.gait,
+            value: &self.value,
+            restart_every_step: self.options.restart_every_step,
+            torque_limit: self.options.torque_limit,
+        };
+        self.planner = offline.planner(controller, self.options.horizon)?;
+        self.controller = controller;
+        Ok(())
+    }
+
+    /// Give the plant a top segment of `length` m (mass by the density rule, inertia by the
+    /// cylinder rule); the planner keeps the nominal model (§VII-C).
+    pub fn set_top_length(&mut self, length: f64) -> Result<()> {
+        if !(length.is_finite() && (0.1..=2.0).contains(&length)) {
+            return Err(Error::invalid(
+                "top_length",
+                format!("must be between 0.1 and 2 m, got {length}"),
+            ));
+        }
+        let mut config = self.gait.hopper.config().clone();
+        config.top_length = Some(length);
+        config.validate()?;
+        let plant = Hopper::new(config)?;
+        self.plant_cost = HopperCost {
+            hopper: plant.clone(),
+            ..self.gait.cost.clone()
+        };
+        self.plant = plant;
+        Ok(())
+    }
+
+    /// Pause or run the clock, and set its rate (times real time, in `(0, MAX_RATE]`).
+    pub fn set_clock(&mut self, paused: Option<bool>, rate: Option<f64>) -> Result<()> {
+        if let Some(r) = rate {
+            if !(r.is_finite() && r > 0.0 && r <= MAX_RATE) {
+                return Err(Error::invalid(
+                    "rate",
+                    format!("must be in (0, {MAX_RATE}], got {r}"),
+                ));
+            }
+            self.rate = r;
+        }
+        if let Some(p) = paused
+            && self.status != Status::Diverged
+        {
+            self.status = if p { Status::Paused } else { Status::Running };
+        }
+        Ok(())
+    }
+
+    /// Everything the page draws.
+    pub fn snapshot(&self) -> Snapshot {
+        let h = self.plant.time_step();
+        let (com, com_velocity) = self.plant.com(&self.x);
+        let filled = self.step.min(self.speeds.len());
+        let mean_speed = if filled == 0 {
+            com_velocity[0]
+        } else {
+            let period = self.speeds.len();
+            (0..filled)
+                .map(|k| self.speeds[(self.step - 1 - k) % period])
+                .sum::<f64>()
+                / filled as f64
+        };
+        let points = self.plant.points(&self.x);
+        let contacts = SPHERES
+            .iter()
+            .zip(&self.impulses)
+            .filter(|(_, c)| c.normal > 1e-9)
+            .map(|(&(p, _), c)| [points[p][0], c.normal / h, c.tangential / h])
+            .collect();
+        let segments = self.plant.segments();
+        Snapshot {
+            time: self.step as f64 * h,
+            step: self.step,
+            status: self.status,
+            rate: self.rate,
+            state: std::array::from_fn(|k| self.x[k]),
+            control: [self.u[0], self.u[1]],
+            points,
+            radii: std::array::from_fn(|k| segments[k].radius),
+            plan: self
+                .planner
+                .workspace()
+                .states()
+                .iter()
+                .map(|s| self.gait.hopper.points(s))
+                .collect(),
+            com,
+            com_velocity,
+            mean_speed,
+            cycle_speed: self.gait.summary.mean_speed,
+            cost: self.cost,
+            cycle_cost: self.gait.summary.average_cost,
+            iterations: self.iterations,
+            plan_ms: self.plan_seconds * 1e3,
+            failed_plans: self.failed_plans,
+            phase: self.planner.phase(),
+            controller: self.controller,
+            horizon: self.options.horizon,
+            top_length: segments[2].length,
+            nominal_top_length: self.gait.hopper.segments()[2].length,
+            contacts,
+        }
+    }
+}
+
+fn number(req: &Request, name: &str) -> std::result::Result<Option<f64>, Response> {
+    match req.param(name) {
+        None => Ok(None),
+        Some(s) => {
+            s.trim().parse::<f64>().map(Some).map_err(|_| {
+                Response::error(400, format!("invalid value for `{name}`: {s:?} is not a number"))
+            })
+        }
+    }
+}
+
+fn required(req: &Request, name: &str) -> std::result::Result<f64, Response> {
+    number(req, name)?.ok_or_else(|| Response::error(400, format!("missing parameter `{name}`")))
+}
+
+fn flag(req: &Request, name: &str) -> std::result::Result<Option<bool>, Response> {
+    match req.param(name) {
+        None => Ok(None),
+        Some("true" | "1") => Ok(Some(true)),
+        Some("false" | "0") => Ok(Some(false)),
+        Some(s) => Err(Response::error(
+            400,
+            format!("invalid value for `{name}`: {s:?} is not true or false"),
+        )),
+    }
+}
+
+fn lock(session: &Mutex<HopperLive>) -> std::sync::MutexGuard<'_, HopperLive> {
+    // A panic while the lock was held cannot leave the session half-updated in a way that
+    // matters to a viewer: every mutation above assigns whole fields.
+    session.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Answer one API request on `session` (the routes of the module documentation).
+pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
+    let post = req.method == "POST";
+    let get = req.method == "GET" || req.method == "HEAD";
+    let result = (|| -> std::result::Result<Response, Response> {
+        let lib = |r: Result<()>| {
+            r.map_err(|e| match e {
+                Error::Solver { .. } => Response::error(409, e.to_string()),
+                _ => Response::error(400, e.to_string()),
+            })
+        };
+        match req.path.as_str() {
+            "/" | "/index.html" if get => return Ok(Response::html(PAGE)),
+            "/api/state" if get => {}
+            "/api/push" if post => {
+                let dv = [required(req, "dvx")?, number(req, "dvz")?.unwrap_or(0.0)];
+                lib(lock(session).push(dv))?;
+            }
+            "/api/reset" if post => {
+                let name = req.param("start").unwrap_or("cycle");
+                let start = LiveStart::parse(name).map_err(|e| Response::error(400, e.to_string()))?;
+                lib(lock(session).reset(start))?;
+            }
+            "/api/controller" if post => {
+                let c = match req.param("name") {
+                    Some("ihmpc") => Controller::Ihmpc,
+                    Some("mpc") => Controller::Mpc,
+                    Some(s) => {
+                        return Err(Response::error(
+                            400,
+                            format!("invalid value for `name`: unknown controller {s:?}; ihmpc or mpc"),
+                        ));
+                    }
+                    None => return Err(Response::error(400, "missing parameter `name`")),
+                };
+                lib(lock(session).set_controller(c))?;
+            }
+            "/api/plant" if post => {
+                let l = required(req, "top_length")?;
+                lib(lock(session).set_top_length(l))?;
+            }
+            "/api/clock" if post => {
+                let paused = flag(req, "paused")?;
+                let rate = number(req, "rate")?;
+                lib(lock(session).set_clock(paused, rate))?;
+            }
+            "/api/step" if post => {
+                let n = match req.param("n") {
+                    None => 1,
+                    Some(s) => s.trim().parse::<usize>().map_err(|_| {
+                        Response::error(400, format!("invalid value for `n`: {s:?} is not a step count"))
+                    })?,
+                };
+                lib(lock(session).advance_by(n))?;
+            }
+            "/" | "/index.html" | "/api/state" | "/api/push" | "/api/reset" | "/api/controller"
+            | "/api/plant" | "/api/clock" | "/api/step" => {
+                return Err(Response::error(
+                    405,
+                    format!("{} is not allowed on {}", req.method, req.path),
+                ));
+            }
+            _ => return Err(Response::error(404, format!("no such page: {}", req.path))),
+        }
+        let snap = lock(session).snapshot();
+        serde_json::to_value(&snap)
+            .map(|v| Response::json(&v))
+            .map_err(|e| Response::error(500, e.to_string()))
+    })();
+    result.unwrap_or_else(|r| r)
+}
+
+/// Step `session` at its clock rate until `stop` is set: one control step per `h / rate` of
+/// wall-clock time while it runs. A clock that falls more than a quarter second behind (slow
+/// plans far from the cycle) drops the backlog instead of racing to catch up.
+pub fn run_clock(session: &Mutex<HopperLive>, stop: &AtomicBool) {
+    let mut next = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        let (running, interval) = {
+            let mut s = lock(session);
+            let running = s.status == Status::Running;
+            if running {
+                // A divergence is recorded in the session's status; the page shows it.
+                let _ = s.advance();
+            }
+            (running, s.plant.time_step() / s.rate)
+        };
+        let now = Instant::now();
+        if !running {
+            next = now;
+            std::thread::sleep(Duration::from_millis(10));
+            continue;
+        }
+        next += Duration::from_secs_f64(interval);
+        if next > now {
+            std::thread::sleep(next - now);
+        } else if now - next > Duration::from_millis(250) {
+            next = now;
+        }
+    }
+}
+
+/// Serve the page and the API of `session` on `listener` until `stop` is set; with `realtime`
+/// a clock thread advances the session ([`run_clock`]), without it only `/api/step` does.
+pub fn serve(
+    listener: &TcpListener,
+    session: HopperLive,
+    realtime: bool,
+    stop: &AtomicBool,
+) -> std::io::Result<()> {
+    let session = Mutex::new(session);
+    std::thread::scope(|scope| {
+        if realtime {
+            scope.spawn(|| run_clock(&session, stop));
+        }
+        let served = http::serve(listener, &|req: &Request| route(&session, req), stop);
+        stop.store(true, Ordering::Relaxed);
+        served
+    })
+}

@@ -1,0 +1,8 @@
+//! Live views: a simulation advanced in real time by a controller, served to a browser page
+//! that draws it and sends commands back (pushes, resets, model changes).
+//!
+//! [`http`] is the small HTTP/1.1 server they share (standard library only, local use);
+//! [`hopper`] is the planar hopper under IHMPC (`ihmpc hopper live`).
+
+pub mod hopper;
+pub mod http;
