@@ -7,8 +7,10 @@
 //! Environment: `GAIT='{...}'` overrides fields of `GaitConfig` (JSON); `TOPS=0.8,0.65` sets the
 //! plant's top-segment lengths (m), their mass following the density rule unless `TOP_MASS=kg`
 //! fixes it (the inertia then follows the cylinder rule). For each length it runs terminal Hessian factors 1, 10 and
-//! 100, with and without restarts, at horizons 10 and 20, in parallel. `PLANNER_KNOWS=1` gives
-//! the planner the plant's model (the value models stay those of the nominal cycle).
+//! 100, with and without restarts, at horizons 10 and 20 (`HORIZONS=10,40` sets them), in
+//! parallel. `PLANNER_KNOWS=1` gives the planner the plant's model (the value models stay those
+//! of the nominal cycle); `ITERS=n` allows `n` DDP iterations per step instead of 5;
+//! `NO_WRAP=1` measures angle differences without wrapping them to a turn.
 
 use anyhow::Context;
 use ihmpc::controller::Ihmpc;
@@ -36,12 +38,27 @@ fn main() -> anyhow::Result<()> {
         Err(_) => None,
     };
     let planner_knows = std::env::var("PLANNER_KNOWS").is_ok_and(|v| v == "1");
-    let (gait, fit) = hp::offline(&gait_config)?;
+    let iterations: Option<usize> = match std::env::var("ITERS") {
+        Ok(s) => Some(s.trim().parse().context("ITERS")?),
+        Err(_) => None,
+    };
+    let horizons: Vec<usize> = match std::env::var("HORIZONS") {
+        Ok(s) => s
+            .split(',')
+            .map(|x| x.trim().parse::<usize>())
+            .collect::<Result<_, _>>()
+            .context("HORIZONS")?,
+        Err(_) => vec![10, 20],
+    };
+    let (gait, mut fit) = hp::offline(&gait_config)?;
+    if std::env::var("NO_WRAP").is_ok_and(|v| v == "1") {
+        fit.value.periodic.clear();
+    }
     let mut grid = vec![];
     for &top in &tops {
         for scale in [1.0, 10.0, 100.0] {
             for restarts in [true, false] {
-                for horizon in [10usize, 20] {
+                for &horizon in &horizons {
                     grid.push((top, scale, restarts, horizon));
                 }
             }
@@ -66,6 +83,9 @@ fn main() -> anyhow::Result<()> {
             let mut options = ht::planner_options(Controller::Ihmpc, horizon);
             options.terminal_hessian_scale = scale;
             options.restart_every_step = restarts;
+            if let Some(n) = iterations {
+                options.ddp.max_iterations = n;
+            }
             let model = if planner_knows {
                 plant.clone()
             } else {

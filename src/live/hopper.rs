@@ -502,7 +502,7 @@ fn lock(session: &Mutex<HopperLive>) -> std::sync::MutexGuard<'_, HopperLive> {
 /// Answer one API request on `session` (the routes of the module documentation).
 pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
     let post = req.method == "POST";
-    let get = req.method == "GET" || req.method == "HEAD";
+    let get = req.method == "GET";
     let result = (|| -> std::result::Result<Response, Response> {
         let lib = |r: Result<()>| {
             r.map_err(|e| match e {
