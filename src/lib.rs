@@ -12,7 +12,9 @@
 //! - `controller`: infinite-horizon MPC (§V).
 //!
 //! [`systems`] holds the concrete models and the experiments are written as users of the
-//! library.
+//! library; [`live`] serves a real-time view of the hopper under IHMPC to a browser.
+
+#![deny(missing_docs)]
 
 pub mod controller;
 pub mod cycle;

@@ -39,6 +39,7 @@ fn the_session_is_the_experiments_closed_loop() {
     let s = live.snapshot();
     assert_eq!(s.step, 60);
     assert!((s.time - 1.2).abs() < 1e-12);
+    assert_eq!(s.time_step, 0.02);
     assert_eq!(s.status, Status::Running);
     assert_eq!(s.plan.len(), 11, "the plan's states over the horizon");
     assert!(

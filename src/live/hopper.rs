@@ -114,6 +114,8 @@ pub enum Status {
 pub struct Snapshot {
     /// Simulated time since the last reset (s).
     pub time: f64,
+    /// Control time step (s).
+    pub time_step: f64,
     /// Control steps since the last reset.
     pub step: usize,
     /// Clock status.
@@ -193,6 +195,9 @@ impl HopperLive {
     pub fn new(gait: GaitStage, fit: &ValueStage, options: LiveOptions) -> Result<Self> {
         if options.horizon == 0 {
             return Err(Error::invalid("horizon", "must be at least 1"));
+        }
+        if gait.cycle.states.is_empty() {
+            return Err(Error::invalid("cycle", "the limit cycle has no states"));
         }
         let offline = Offline {
             gait: &gait,
@@ -433,6 +438,7 @@ impl HopperLive {
         let segments = self.plant.segments();
         Snapshot {
             time: self.step as f64 * h,
+            time_step: h,
             step: self.step,
             status: self.status,
             rate: self.rate,
