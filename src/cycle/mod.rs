@@ -12,7 +12,7 @@
 //!
 //! solved by Levenberg-Marquardt on the Gauss-Newton Hessian, which is cyclic
 //! block-tridiagonal because every term couples two consecutive states; each step is one
-//! `O(N NX^3)` block factorisation ([`blocktri`]). `lambda` is raised by continuation, and a
+//! `O(N NX^3)` block factorisation (`cycle::blocktri`, internal). `lambda` is raised by continuation, and a
 //! hook may change the model between stages (for example the contact smoothing of a hopper).
 //! The result is a [`LimitCycle`]: states, controls, shift, the average cost `c` of §VI-A and
 //! the dynamics residuals. See `docs/cycle.md` for the formulation and the choices made.
