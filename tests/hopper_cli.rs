@@ -278,7 +278,7 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         &settings,
         r#"{"steady_seconds": 2, "recovery_trials": 3, "recovery_seconds": 2, "recovery_horizons": [],
             "push_trials": 1, "push_seconds": 2, "model_error_seconds": 2, "model_error_trials": 1,
-            "comparison_trials": 1, "plain_mpc_horizons": [10], "figures": false}"#,
+            "model_error_sweep": [0.6], "comparison_trials": 1, "plain_mpc_horizons": [10], "figures": false}"#,
     )
     .unwrap();
     let out = dir.join("out");
@@ -315,6 +315,8 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
     let speed = s["cycle"]["mean_speed"].as_f64().unwrap();
     assert!((speed - 1.0).abs() <= 0.005, "{speed}");
     assert!(s["model_error"]["success"].is_boolean());
+    assert_eq!(s["model_error"]["sweep"][0]["top_length"], 0.6);
+    assert_eq!(s["model_error"]["sweep"][0]["recovery"]["trials"], 1);
     assert!(out.join("recovery.json").exists());
 
     for (text, field) in [
@@ -325,6 +327,7 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         (r#"{"starts": {"air_clearance": [1.0, 0.2]}}"#, "air_clearance"),
         (r#"{"gait": {"gait_speed": 0}}"#, "gait_speed"),
         (r#"{"torque_limit": -5}"#, "torque_limit"),
+        (r#"{"model_error_sweep": [0.6, -0.7]}"#, "model_error_sweep"),
     ] {
         std::fs::write(&settings, text).unwrap();
         let o = dir.join("bad-out");

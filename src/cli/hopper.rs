@@ -535,7 +535,7 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
                          .map(|(h, r)| (h.clone(), r.all.clone())).collect::<std::collections::BTreeMap<_, _>>()},
         "pushes": s.pushes,
         "model_error": {"success": s.model_error.success, "mean_speed": s.model_error.mean_speed,
-                        "recovery": s.model_error.recovery},
+                        "recovery": s.model_error.recovery, "sweep": s.model_error.sweep},
         "plain_mpc": {"success_rate": s.plain_mpc.success_rate, "ihmpc_success_rate": s.plain_mpc.ihmpc_success_rate,
                       "shortest_horizon_that_hops": s.plain_mpc.shortest_horizon_that_hops},
         "seconds": s.seconds,

@@ -73,6 +73,9 @@ pub struct PipelineConfig {
     pub model_error_seconds: f64,
     /// Recovery starts (the first ones) also run on the model-error plant.
     pub model_error_trials: usize,
+    /// Further top-segment lengths of the plant (m), each run on the same recovery starts as
+    /// `model_error_top_length`: how much of this model error the planner tolerates.
+    pub model_error_sweep: Vec<f64>,
     /// Recovery starts (the first ones) run with plain MPC at each horizon of
     /// `plain_mpc_horizons`, and with IHMPC on backward-integration value models.
     pub comparison_trials: usize,
@@ -107,6 +110,7 @@ impl Default for PipelineConfig {
             model_error_top_length: 0.8,
             model_error_seconds: 30.0,
             model_error_trials: 12,
+            model_error_sweep: vec![0.55, 0.6, 0.65, 0.7],
             comparison_trials: 12,
             plain_mpc_horizons: vec![10, 20, 40],
             figures: true,
@@ -148,6 +152,16 @@ impl PipelineConfig {
                     format!("must be positive and finite, got {v}"),
                 ));
             }
+        }
+        if let Some(l) = self
+            .model_error_sweep
+            .iter()
+            .find(|l| !(l.is_finite() && **l > 0.0))
+        {
+            return Err(Error::invalid(
+                "model_error_sweep",
+                format!("every length must be positive and finite, got {l}"),
+            ));
         }
         if self.recovery_trials == 0 {
             return Err(Error::invalid("recovery_trials", "must be at least 1"));
@@ -297,6 +311,19 @@ pub struct ModelErrorSummary {
     /// Its outcome.
     pub outcome: Outcome,
     /// Recovery starts on the modified plant.
+    pub recovery: Tally,
+    /// The same starts on plants with the other top-segment lengths of
+    /// [`PipelineConfig::model_error_sweep`].
+    #[serde(default)]
+    pub sweep: Vec<ModelErrorRow>,
+}
+
+/// The recovery starts on a plant with one top-segment length.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelErrorRow {
+    /// Top-segment length of the plant (m).
+    pub top_length: f64,
+    /// Recovery starts on that plant.
     pub recovery: Tally,
 }
 
@@ -547,10 +574,17 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
 
     // Model error.
     let t = Instant::now();
-    let mut cfg = gait.hopper.config().clone();
-    cfg.top_length = Some(config.model_error_top_length);
-    let long = Hopper::new(cfg)?;
-    let pb = bar(config.model_error_trials + 1, "model error (IHMPC)");
+    let plant_with_top = |length: f64| -> Result<Hopper> {
+        let mut cfg = gait.hopper.config().clone();
+        cfg.top_length = Some(length);
+        Hopper::new(cfg)
+    };
+    let long = plant_with_top(config.model_error_top_length)?;
+    let k = config.model_error_trials.min(start_states.len());
+    let pb = bar(
+        1 + k * (1 + config.model_error_sweep.len()),
+        "model error (IHMPC)",
+    );
     let (long_run, long_outcome) = off.trial(
         &long,
         ihmpc,
@@ -561,7 +595,6 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         &criterion,
     )?;
     pb.inc(1);
-    let k = config.model_error_trials.min(start_states.len());
     let long_rec = off.trials(
         &long,
         ihmpc,
@@ -572,6 +605,23 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         &criterion,
         &|| pb.inc(1),
     )?;
+    let mut top_sweep = Vec::with_capacity(config.model_error_sweep.len());
+    for &length in &config.model_error_sweep {
+        let outcomes = off.trials(
+            &plant_with_top(length)?,
+            ihmpc,
+            config.horizon,
+            &start_states[..k],
+            &[],
+            rec_steps,
+            &criterion,
+            &|| pb.inc(1),
+        )?;
+        top_sweep.push(ModelErrorRow {
+            top_length: length,
+            recovery: Tally::of(&outcomes),
+        });
+    }
     pb.finish();
     seconds.insert("model_error".into(), t.elapsed().as_secs_f64());
 
@@ -769,6 +819,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             mean_speed: long_outcome.mean_speed_total,
             outcome: long_outcome,
             recovery: Tally::of(&long_rec),
+            sweep: top_sweep,
         },
         plain_mpc: plain,
         seconds,
