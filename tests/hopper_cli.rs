@@ -360,13 +360,23 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
 #[test]
 fn hopper_live_serves_the_page_and_the_api_then_exits() {
     use std::io::{BufRead, BufReader, Read};
-    let mut child = ihmpc()
-        .args(["hopper", "live", "--port", "0", "--paused", "--exit-after", "20"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn ihmpc");
-    let mut lines = BufReader::new(child.stdout.take().expect("stdout")).lines();
+    /// Stops the server however the test ends.
+    struct KillOnDrop(std::process::Child);
+    impl Drop for KillOnDrop {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut child = KillOnDrop(
+        ihmpc()
+            .args(["hopper", "live", "--port", "0", "--paused", "--exit-after", "20"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn ihmpc"),
+    );
+    let mut lines = BufReader::new(child.0.stdout.take().expect("stdout")).lines();
     let first = lines.next().expect("a first line").expect("readable");
     let addr = first
         .strip_prefix("live view: http://")
@@ -387,13 +397,16 @@ fn hopper_live_serves_the_page_and_the_api_then_exits() {
     let s: serde_json::Value = serde_json::from_str(body).expect("JSON");
     assert_eq!(s["status"], "paused");
     assert_eq!(s["step"], 3);
-    child.kill().expect("stop the server");
-    let _ = child.wait();
+    drop(child);
 
     let (ok, _, err) = run_ihmpc(&["hopper", "live", "--horizon", "0"]);
     assert!(!ok && err.contains("--horizon"), "{err}");
     let (ok, _, err) = run_ihmpc(&["hopper", "live", "--exit-after=-1"]);
     assert!(!ok && err.contains("--exit-after"), "{err}");
+    let (ok, _, err) = run_ihmpc(&["hopper", "live", "--exit-after", "1e300"]);
+    assert!(!ok && err.contains("--exit-after"), "{err}");
+    let (ok, _, err) = run_ihmpc(&["hopper", "live", "--horizon", "100000000000000"]);
+    assert!(!ok && err.contains("--horizon"), "{err}");
     let (ok, _, err) = run_ihmpc(&["hopper", "live", "--host", "no such host", "--port", "1"]);
     assert!(!ok && err.contains("--host"), "{err}");
 }

@@ -131,6 +131,8 @@ fn bad_commands_name_their_field() {
     assert!(msg(live.set_top_length(f64::INFINITY).unwrap_err()).contains("top_length"));
     assert!(msg(live.set_clock(None, Some(0.0)).unwrap_err()).contains("rate"));
     assert!(msg(live.set_clock(None, Some(f64::NAN)).unwrap_err()).contains("rate"));
+    assert!(msg(live.set_clock(None, Some(1e-300)).unwrap_err()).contains("rate"));
+    assert!(msg(live.set_clock(Some(true), Some(-1.0)).unwrap_err()).contains("rate"));
     assert!(msg(live.advance_by(0).unwrap_err()).contains("`n`"));
     assert!(msg(LiveStart::parse("sideways").unwrap_err()).contains("start"));
     let (gait, fit) = offline();
@@ -142,6 +144,34 @@ fn bad_commands_name_their_field() {
     // Nothing was changed by the refused commands.
     assert_eq!(live.state(), &gait.cycle.states[0]);
     assert_eq!(live.status(), Status::Running);
+    assert_eq!(live.rate(), 1.0);
+    assert_eq!(live.plant().segments()[2].length, 0.5);
+    // Pushes that would take the plant past the divergence guard are refused.
+    let mut refused = None;
+    for k in 0..100 {
+        if let Err(e) = live.push([20.0, 0.0]) {
+            refused = Some((k, msg(e)));
+            break;
+        }
+    }
+    let (k, e) = refused.expect("a push past the guard is refused");
+    assert!(e.contains("dvx"), "{e}");
+    assert!(k > 10 && live.state()[5] <= ht::DIVERGED_SPEED);
+}
+
+#[test]
+fn a_reset_or_a_new_planner_shows_no_stale_plan() {
+    let mut live = session();
+    live.advance_by(5).expect("steps");
+    assert_eq!(live.snapshot().plan.len(), 11);
+    assert!(live.snapshot().phase.is_some());
+    live.reset(LiveStart::Drawn(StartKind::Lying)).expect("reset");
+    assert!(live.snapshot().plan.is_empty());
+    assert_eq!(live.snapshot().phase, None);
+    live.advance_by(1).expect("step");
+    assert_eq!(live.snapshot().plan.len(), 11);
+    live.set_controller(Controller::Mpc).expect("controller");
+    assert!(live.snapshot().plan.is_empty());
 }
 
 /// One request on a fresh connection: status and body.
@@ -202,6 +232,11 @@ fn the_http_api_answers_as_documented() {
             ("POST", "/api/plant?top_length=-1", 400, "top_length"),
             ("POST", "/api/clock?paused=maybe", 400, "paused"),
             ("POST", "/api/clock?rate=1e9", 400, "rate"),
+            ("POST", "/api/clock?rate=1e-300", 400, "rate"),
+            ("POST", "/api/clock?pause=true", 400, "`pause`"),
+            ("POST", "/api/clock", 400, "paused"),
+            ("POST", "/api/push?dvx=0&dz=5", 400, "`dz`"),
+            ("GET", "/api/state?verbose=1", 400, "`verbose`"),
             ("POST", "/api/step?n=-3", 400, "`n`"),
             ("GET", "/api/push?dvx=1", 405, "GET"),
             ("GET", "/api/nothing", 404, "/api/nothing"),

@@ -561,9 +561,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
         bail!("--seconds must be positive and finite, got {}", a.seconds);
     }
-    if a.horizon == 0 {
-        bail!("--horizon must be at least 1");
-    }
+    check_horizon(a.horizon)?;
     if a.gif_stride == 0 {
         bail!("--gif-stride must be at least 1");
     }
@@ -635,14 +633,17 @@ fn run_one(a: &RunArgs) -> Result<()> {
 fn live(a: &LiveArgs) -> Result<()> {
     use ihmpc::live::hopper::{self as lh, HopperLive, LiveOptions};
     use std::sync::atomic::{AtomicBool, Ordering};
-    if a.horizon == 0 {
-        bail!("--horizon must be at least 1");
-    }
-    if let Some(t) = a.exit_after
-        && !(t.is_finite() && t > 0.0)
-    {
-        bail!("--exit-after must be positive and finite, got {t}");
-    }
+    check_horizon(a.horizon)?;
+    let exit_after = match a.exit_after {
+        None => None,
+        Some(t) => Some(
+            std::time::Duration::try_from_secs_f64(t)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .and_then(|d| Instant::now().checked_add(d).map(|_| d))
+                .ok_or_else(|| anyhow!("--exit-after must be a positive number of seconds, got {t}"))?,
+        ),
+    };
     if let Some(t) = a.task.torque_limit
         && !(t.is_finite() && t > 0.0)
     {
@@ -670,10 +671,10 @@ fn live(a: &LiveArgs) -> Result<()> {
     std::io::stdout().flush()?;
     let stop = AtomicBool::new(false);
     std::thread::scope(|scope| {
-        if let Some(t) = a.exit_after {
+        if let Some(d) = exit_after {
             let stop = &stop;
             scope.spawn(move || {
-                let end = Instant::now() + std::time::Duration::from_secs_f64(t);
+                let end = Instant::now() + d;
                 while !stop.load(Ordering::Relaxed) && Instant::now() < end {
                     std::thread::sleep(std::time::Duration::from_millis(20));
                 }
@@ -682,4 +683,14 @@ fn live(a: &LiveArgs) -> Result<()> {
         }
         lh::serve(&listener, session, true, &stop).context("serving the live view")
     })
+}
+
+fn check_horizon(h: usize) -> Result<()> {
+    if h == 0 || h > ihmpc::ddp::MAX_HORIZON {
+        bail!(
+            "--horizon must be between 1 and {} steps, got {h}",
+            ihmpc::ddp::MAX_HORIZON
+        );
+    }
+    Ok(())
 }

@@ -390,6 +390,10 @@ pub enum WarmStart<'a, const NU: usize> {
     Current,
 }
 
+/// Longest horizon [`Ddp::new`] accepts (steps): a workspace of this many steps of a 10-state
+/// model is already about 150 MB, and a longer one is a typing error, not a plan.
+pub const MAX_HORIZON: usize = 100_000;
+
 /// The DDP workspace: the nominal trajectory, the local models along it, the gains and the
 /// value models, all sized once for a horizon of `T` steps.
 #[derive(Clone, Debug)]
@@ -433,10 +437,16 @@ where
 
 impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
     /// A workspace for horizon `horizon` (number of controls; the trajectory has
-    /// `horizon + 1` states).
+    /// `horizon + 1` states), at most [`MAX_HORIZON`].
     pub fn new(horizon: usize, options: DdpOptions<NU>) -> Result<Self> {
         if horizon == 0 {
             return Err(Error::invalid("horizon", "must be at least 1 step"));
+        }
+        if horizon > MAX_HORIZON {
+            return Err(Error::invalid(
+                "horizon",
+                format!("must be at most {MAX_HORIZON} steps, got {horizon}"),
+            ));
         }
         options.validate()?;
         let mu = options.mu_init;

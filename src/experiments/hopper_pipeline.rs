@@ -127,8 +127,12 @@ impl PipelineConfig {
         self.gait.validate()?;
         self.starts.validate()?;
         self.pushes.validate()?;
-        if self.horizon == 0 {
-            return Err(Error::invalid("horizon", "must be at least 1"));
+        let max = crate::ddp::MAX_HORIZON;
+        if self.horizon == 0 || self.horizon > max {
+            return Err(Error::invalid(
+                "horizon",
+                format!("must be between 1 and {max}, got {}", self.horizon),
+            ));
         }
         if let Some(t) = self.torque_limit
             && !(t.is_finite() && t > 0.0)
@@ -166,16 +170,16 @@ impl PipelineConfig {
         if self.recovery_trials == 0 {
             return Err(Error::invalid("recovery_trials", "must be at least 1"));
         }
-        if self.recovery_horizons.contains(&0) {
+        if self.recovery_horizons.iter().any(|&h| h == 0 || h > max) {
             return Err(Error::invalid(
                 "recovery_horizons",
-                "every horizon must be at least 1",
+                format!("every horizon must be between 1 and {max}"),
             ));
         }
-        if self.plain_mpc_horizons.contains(&0) {
+        if self.plain_mpc_horizons.iter().any(|&h| h == 0 || h > max) {
             return Err(Error::invalid(
                 "plain_mpc_horizons",
-                "every horizon must be at least 1",
+                format!("every horizon must be between 1 and {max}"),
             ));
         }
         if self.gif_stride == 0 {

@@ -6,8 +6,9 @@
 //! [`HopperLive`] is the session (plant, planner, state, the last step's numbers); [`route`]
 //! maps the HTTP API onto it; [`serve`] runs the page, the API and the real-time clock.
 //!
-//! API (every parameter in the query string; every answer JSON, errors as `{"error": ...}`
-//! naming the parameter, status 400, 404, 405 or 409):
+//! API (every parameter in the query string, an unknown one an error; every answer but the
+//! page JSON, errors as `{"error": ...}` naming the parameter, status 400, 404, 405, 409 or,
+//! from the server, 503):
 //! - `GET /`: the page;
 //! - `GET /api/state`: a [`Snapshot`];
 //! - `POST /api/push?dvx=&dvz=`: add `(dvx, dvz)` m/s to the centre-of-mass velocity;
@@ -42,6 +43,8 @@ pub const PAGE: &str = include_str!("hopper.html");
 pub const MAX_PUSH: f64 = 20.0;
 /// Largest clock rate accepted (times real time).
 pub const MAX_RATE: f64 = 10.0;
+/// Smallest clock rate accepted (times real time).
+pub const MIN_RATE: f64 = 0.01;
 /// Most steps one `/api/step` call may advance.
 pub const MAX_STEPS_PER_CALL: usize = 5000;
 
@@ -130,7 +133,8 @@ pub struct Snapshot {
     pub points: [[f64; 2]; 4],
     /// The plant's capsule radii (m).
     pub radii: [f64; 3],
-    /// The planner's predicted states over its horizon, as chain points of the planner's model.
+    /// The planner's predicted states over its horizon, as chain points of the planner's model
+    /// (empty before the first plan after a reset or a change of planner).
     pub plan: Vec<[[f64; 2]; 4]>,
     /// Centre of mass `(x, z)` (m).
     pub com: [f64; 2],
@@ -150,8 +154,8 @@ pub struct Snapshot {
     pub plan_ms: f64,
     /// Planning calls that failed since the reset (the previous plan was kept).
     pub failed_plans: usize,
-    /// Phase of the cycle point nearest to the plan's end.
-    pub phase: usize,
+    /// Phase of the cycle point nearest to the plan's end (none before the first plan).
+    pub phase: Option<usize>,
     /// `ihmpc` or `mpc`.
     pub controller: Controller,
     /// Planning horizon (steps).
@@ -180,6 +184,8 @@ pub struct HopperLive {
     iterations: usize,
     plan_seconds: f64,
     failed_plans: usize,
+    /// Whether the planner has planned since the last reset or change of planner.
+    planned: bool,
     cost: f64,
     impulses: [ContactImpulse; NC],
     /// Horizontal COM speeds of the last period, a ring.
@@ -223,6 +229,7 @@ impl HopperLive {
             iterations: 0,
             plan_seconds: 0.0,
             failed_plans: 0,
+            planned: false,
             cost: 0.0,
             impulses: [ContactImpulse::default(); NC],
             speeds: vec![0.0; period],
@@ -273,6 +280,7 @@ impl HopperLive {
             }
         }
         self.plan_seconds = clock.elapsed().as_secs_f64();
+        self.planned = true;
         let u = self.planner.action(&self.x);
         let report = self.plant.step_report(&self.x, &u);
         let next = report.next;
@@ -310,13 +318,25 @@ impl HopperLive {
     /// Add `dv = (dvx, dvz)` (m/s) to the centre-of-mass velocity, as an impulse through the
     /// centre of mass (the pushes of the recovery experiment, [`crate::experiments::hopper_trials::Push`]).
     pub fn push(&mut self, dv: [f64; 2]) -> Result<()> {
-        for (name, v) in [("dvx", dv[0]), ("dvz", dv[1])] {
+        for (k, (name, v)) in [("dvx", dv[0]), ("dvz", dv[1])].into_iter().enumerate() {
             if !(v.is_finite() && v.abs() <= MAX_PUSH) {
                 return Err(Error::invalid(
                     name,
                     format!("must be finite and at most {MAX_PUSH} m/s in size, got {v}"),
                 ));
             }
+            if (self.x[5 + k] + v).abs() > DIVERGED_SPEED {
+                return Err(Error::invalid(
+                    name,
+                    format!("the push would take the velocity past {DIVERGED_SPEED} m/s"),
+                ));
+            }
+        }
+        if self.status == Status::Diverged {
+            return Err(Error::Solver {
+                solver: "the live simulation",
+                reason: "the plant diverged; reset it".into(),
+            });
         }
         self.x[5] += dv[0];
         self.x[6] += dv[1];
@@ -351,6 +371,7 @@ impl HopperLive {
         self.iterations = 0;
         self.plan_seconds = 0.0;
         self.failed_plans = 0;
+        self.planned = false;
         self.cost = 0.0;
         self.impulses = [ContactImpulse::default(); NC];
         self.speeds.iter_mut().for_each(|v| *v = 0.0);
@@ -371,6 +392,7 @@ impl HopperLive {
         };
         self.planner = offline.planner(controller, self.options.horizon)?;
         self.controller = controller;
+        self.planned = false;
         Ok(())
     }
 
@@ -395,20 +417,27 @@ impl HopperLive {
         Ok(())
     }
 
-    /// Pause or run the clock, and set its rate (times real time, in `(0, MAX_RATE]`).
+    /// Pause or run the clock, and set its rate (times real time, in `[MIN_RATE, MAX_RATE]`).
+    /// A diverged session cannot be paused or run (reset it); nothing changes on an error.
     pub fn set_clock(&mut self, paused: Option<bool>, rate: Option<f64>) -> Result<()> {
+        if let Some(r) = rate
+            && !(r.is_finite() && (MIN_RATE..=MAX_RATE).contains(&r))
+        {
+            return Err(Error::invalid(
+                "rate",
+                format!("must be between {MIN_RATE} and {MAX_RATE}, got {r}"),
+            ));
+        }
+        if paused.is_some() && self.status == Status::Diverged {
+            return Err(Error::Solver {
+                solver: "the live simulation",
+                reason: "the plant diverged; reset it before pausing or running".into(),
+            });
+        }
         if let Some(r) = rate {
-            if !(r.is_finite() && r > 0.0 && r <= MAX_RATE) {
-                return Err(Error::invalid(
-                    "rate",
-                    format!("must be in (0, {MAX_RATE}], got {r}"),
-                ));
-            }
             self.rate = r;
         }
-        if let Some(p) = paused
-            && self.status != Status::Diverged
-        {
+        if let Some(p) = paused {
             self.status = if p { Status::Paused } else { Status::Running };
         }
         Ok(())
@@ -446,13 +475,16 @@ impl HopperLive {
             control: [self.u[0], self.u[1]],
             points,
             radii: std::array::from_fn(|k| segments[k].radius),
-            plan: self
-                .planner
-                .workspace()
-                .states()
-                .iter()
-                .map(|s| self.gait.hopper.points(s))
-                .collect(),
+            plan: if self.planned {
+                self.planner
+                    .workspace()
+                    .states()
+                    .iter()
+                    .map(|s| self.gait.hopper.points(s))
+                    .collect()
+            } else {
+                Vec::new()
+            },
             com,
             com_velocity,
             mean_speed,
@@ -462,7 +494,7 @@ impl HopperLive {
             iterations: self.iterations,
             plan_ms: self.plan_seconds * 1e3,
             failed_plans: self.failed_plans,
-            phase: self.planner.phase(),
+            phase: self.planned.then(|| self.planner.phase()),
             controller: self.controller,
             horizon: self.options.horizon,
             top_length: segments[2].length,
@@ -505,71 +537,115 @@ fn lock(session: &Mutex<HopperLive>) -> std::sync::MutexGuard<'_, HopperLive> {
     session.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// Answer one API request on `session` (the routes of the module documentation).
+/// The query parameters each route takes; any other is an error naming it.
+const ROUTES: [(&str, &str, &[&str]); 9] = [
+    ("/", "GET", &[]),
+    ("/index.html", "GET", &[]),
+    ("/api/state", "GET", &[]),
+    ("/api/push", "POST", &["dvx", "dvz"]),
+    ("/api/reset", "POST", &["start"]),
+    ("/api/controller", "POST", &["name"]),
+    ("/api/plant", "POST", &["top_length"]),
+    ("/api/clock", "POST", &["paused", "rate"]),
+    ("/api/step", "POST", &["n"]),
+];
+
+/// Answer one API request on `session` (the routes of the module documentation). A command
+/// and the snapshot it answers with are taken under one lock, so the answer shows the
+/// command's effect and nothing else.
 pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
-    let post = req.method == "POST";
-    let get = req.method == "GET";
     let result = (|| -> std::result::Result<Response, Response> {
+        let Some(&(_, method, allowed)) = ROUTES.iter().find(|r| r.0 == req.path) else {
+            return Err(Response::error(404, format!("no such page: {}", req.path)));
+        };
+        if req.method != method {
+            return Err(Response::error(
+                405,
+                format!("{} is not allowed on {}; use {method}", req.method, req.path),
+            ));
+        }
+        if let Some((k, _)) = req.query.iter().find(|(k, _)| !allowed.contains(&k.as_str())) {
+            return Err(Response::error(
+                400,
+                format!(
+                    "unknown parameter `{k}` for {}; it takes {}",
+                    req.path,
+                    if allowed.is_empty() {
+                        "none".to_string()
+                    } else {
+                        allowed
+                            .iter()
+                            .map(|a| format!("`{a}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    }
+                ),
+            ));
+        }
+        if req.path == "/" || req.path == "/index.html" {
+            return Ok(Response::html(PAGE));
+        }
         let lib = |r: Result<()>| {
             r.map_err(|e| match e {
                 Error::Solver { .. } => Response::error(409, e.to_string()),
                 _ => Response::error(400, e.to_string()),
             })
         };
-        match req.path.as_str() {
-            "/" | "/index.html" if get => return Ok(Response::html(PAGE)),
-            "/api/state" if get => {}
-            "/api/push" if post => {
-                let dv = [required(req, "dvx")?, number(req, "dvz")?.unwrap_or(0.0)];
-                lib(lock(session).push(dv))?;
-            }
-            "/api/reset" if post => {
-                let name = req.param("start").unwrap_or("cycle");
-                let start = LiveStart::parse(name).map_err(|e| Response::error(400, e.to_string()))?;
-                lib(lock(session).reset(start))?;
-            }
-            "/api/controller" if post => {
-                let c = match req.param("name") {
-                    Some("ihmpc") => Controller::Ihmpc,
-                    Some("mpc") => Controller::Mpc,
-                    Some(s) => {
-                        return Err(Response::error(
-                            400,
-                            format!("invalid value for `name`: unknown controller {s:?}; ihmpc or mpc"),
-                        ));
-                    }
-                    None => return Err(Response::error(400, "missing parameter `name`")),
-                };
-                lib(lock(session).set_controller(c))?;
-            }
-            "/api/plant" if post => {
-                let l = required(req, "top_length")?;
-                lib(lock(session).set_top_length(l))?;
-            }
-            "/api/clock" if post => {
-                let paused = flag(req, "paused")?;
-                let rate = number(req, "rate")?;
-                lib(lock(session).set_clock(paused, rate))?;
-            }
-            "/api/step" if post => {
-                let n = match req.param("n") {
-                    None => 1,
-                    Some(s) => s.trim().parse::<usize>().map_err(|_| {
-                        Response::error(400, format!("invalid value for `n`: {s:?} is not a step count"))
-                    })?,
-                };
-                lib(lock(session).advance_by(n))?;
-            }
-            "/" | "/index.html" | "/api/state" | "/api/push" | "/api/reset" | "/api/controller"
-            | "/api/plant" | "/api/clock" | "/api/step" => {
-                return Err(Response::error(
-                    405,
-                    format!("{} is not allowed on {}", req.method, req.path),
-                ));
-            }
-            _ => return Err(Response::error(404, format!("no such page: {}", req.path))),
+        // Parse everything before taking the lock.
+        enum Command {
+            Nothing,
+            Push([f64; 2]),
+            Reset(LiveStart),
+            Controller(Controller),
+            Plant(f64),
+            Clock(Option<bool>, Option<f64>),
+            Step(usize),
         }
-        let snap = lock(session).snapshot();
+        let command = match req.path.as_str() {
+            "/api/push" => Command::Push([required(req, "dvx")?, number(req, "dvz")?.unwrap_or(0.0)]),
+            "/api/reset" => Command::Reset(
+                LiveStart::parse(req.param("start").unwrap_or("cycle"))
+                    .map_err(|e| Response::error(400, e.to_string()))?,
+            ),
+            "/api/controller" => Command::Controller(match req.param("name") {
+                Some("ihmpc") => Controller::Ihmpc,
+                Some("mpc") => Controller::Mpc,
+                Some(s) => {
+                    return Err(Response::error(
+                        400,
+                        format!("invalid value for `name`: unknown controller {s:?}; ihmpc or mpc"),
+                    ));
+                }
+                None => return Err(Response::error(400, "missing parameter `name`")),
+            }),
+            "/api/plant" => Command::Plant(required(req, "top_length")?),
+            "/api/clock" => {
+                let (paused, rate) = (flag(req, "paused")?, number(req, "rate")?);
+                if paused.is_none() && rate.is_none() {
+                    return Err(Response::error(400, "give `paused`, `rate` or both"));
+                }
+                Command::Clock(paused, rate)
+            }
+            "/api/step" => Command::Step(match req.param("n") {
+                None => 1,
+                Some(s) => s.trim().parse::<usize>().map_err(|_| {
+                    Response::error(400, format!("invalid value for `n`: {s:?} is not a step count"))
+                })?,
+            }),
+            _ => Command::Nothing,
+        };
+        let mut live = lock(session);
+        match command {
+            Command::Nothing => {}
+            Command::Push(dv) => lib(live.push(dv))?,
+            Command::Reset(start) => lib(live.reset(start))?,
+            Command::Controller(c) => lib(live.set_controller(c))?,
+            Command::Plant(l) => lib(live.set_top_length(l))?,
+            Command::Clock(paused, rate) => lib(live.set_clock(paused, rate))?,
+            Command::Step(n) => lib(live.advance_by(n))?,
+        }
+        let snap = live.snapshot();
+        drop(live);
         serde_json::to_value(&snap)
             .map(|v| Response::json(&v))
             .map_err(|e| Response::error(500, e.to_string()))
@@ -579,10 +655,17 @@ pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
 
 /// Step `session` at its clock rate until `stop` is set: one control step per `h / rate` of
 /// wall-clock time while it runs. A clock that falls more than a quarter second behind (slow
-/// plans far from the cycle) drops the backlog instead of racing to catch up.
+/// plans far from the cycle) drops the backlog instead of racing to catch up. It sleeps at most
+/// 50 ms at a time, so a new rate or `stop` takes effect at once.
 pub fn run_clock(session: &Mutex<HopperLive>, stop: &AtomicBool) {
+    let slice = Duration::from_millis(50);
     let mut next = Instant::now();
     while !stop.load(Ordering::Relaxed) {
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep((next - now).min(slice));
+            continue;
+        }
         let (running, interval) = {
             let mut s = lock(session);
             let running = s.status == Status::Running;
@@ -590,18 +673,16 @@ pub fn run_clock(session: &Mutex<HopperLive>, stop: &AtomicBool) {
                 // A divergence is recorded in the session's status; the page shows it.
                 let _ = s.advance();
             }
-            (running, s.plant.time_step() / s.rate)
+            // The rate is in [MIN_RATE, MAX_RATE], so the interval is a few seconds at most.
+            (running, Duration::from_secs_f64(s.plant.time_step() / s.rate))
         };
         let now = Instant::now();
         if !running {
-            next = now;
-            std::thread::sleep(Duration::from_millis(10));
+            next = now + Duration::from_millis(10);
             continue;
         }
-        next += Duration::from_secs_f64(interval);
-        if next > now {
-            std::thread::sleep(next - now);
-        } else if now - next > Duration::from_millis(250) {
+        next += interval;
+        if now > next + Duration::from_millis(250) {
             next = now;
         }
     }

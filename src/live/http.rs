@@ -4,8 +4,8 @@
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 /// Longest request line or header line accepted (bytes).
 const MAX_LINE: usize = 8 * 1024;
@@ -37,7 +37,14 @@ impl Request {
     /// Parse a request from `reader`: request line, headers, and a `Content-Length` body (read
     /// and dropped). The error says what was malformed.
     pub fn read(reader: &mut impl BufRead) -> Result<Request, String> {
-        let line = read_line(reader)?;
+        // A server should ignore at least one empty line before the request line (RFC 9112).
+        let mut line = read_line(reader)?;
+        for _ in 0..2 {
+            if !line.is_empty() {
+                break;
+            }
+            line = read_line(reader)?;
+        }
         let mut parts = line.split_whitespace();
         let (Some(method), Some(target), Some(version), None) =
             (parts.next(), parts.next(), parts.next(), parts.next())
@@ -47,24 +54,35 @@ impl Request {
         if !version.starts_with("HTTP/1.") {
             return Err(format!("unsupported protocol {version:?}"));
         }
-        let mut body_len = 0usize;
-        for n in 0.. {
-            if n == MAX_HEADERS {
-                return Err("too many header lines".into());
-            }
+        let mut body_len: Option<usize> = None;
+        let mut headers = 0;
+        loop {
             let h = read_line(reader)?;
             if h.is_empty() {
                 break;
             }
-            if let Some((k, v)) = h.split_once(':')
-                && k.trim().eq_ignore_ascii_case("content-length")
-            {
-                body_len = v
+            headers += 1;
+            if headers > MAX_HEADERS {
+                return Err(format!("more than {MAX_HEADERS} header lines"));
+            }
+            let Some((k, v)) = h.split_once(':') else {
+                return Err(format!("malformed header line {h:?}"));
+            };
+            if k.trim().eq_ignore_ascii_case("transfer-encoding") {
+                return Err("request bodies must have a Content-Length".into());
+            }
+            if k.trim().eq_ignore_ascii_case("content-length") {
+                let n = v
                     .trim()
                     .parse()
                     .map_err(|_| format!("malformed Content-Length {:?}", v.trim()))?;
+                if body_len.is_some_and(|m| m != n) {
+                    return Err("conflicting Content-Length headers".into());
+                }
+                body_len = Some(n);
             }
         }
+        let body_len = body_len.unwrap_or(0);
         if body_len > MAX_BODY {
             return Err(format!("body of {body_len} bytes is larger than {MAX_BODY}"));
         }
@@ -92,7 +110,7 @@ impl Request {
 fn read_line(reader: &mut impl BufRead) -> Result<String, String> {
     let mut buf = Vec::new();
     let n = reader
-        .take(MAX_LINE as u64 + 1)
+        .take(MAX_LINE as u64)
         .read_until(b'\n', &mut buf)
         .map_err(|e| format!("reading the request: {e}"))?;
     if n == 0 {
@@ -117,6 +135,7 @@ pub fn percent_decode(s: &str) -> Result<String, String> {
             b'%' => {
                 let hex = b
                     .get(i + 1..i + 3)
+                    .filter(|h| h.iter().all(u8::is_ascii_hexdigit))
                     .and_then(|h| std::str::from_utf8(h).ok())
                     .and_then(|h| u8::from_str_radix(h, 16).ok())
                     .ok_or_else(|| format!("malformed escape in {s:?}"))?;
@@ -184,6 +203,8 @@ impl Response {
             404 => "Not Found",
             405 => "Method Not Allowed",
             409 => "Conflict",
+            500 => "Internal Server Error",
+            503 => "Service Unavailable",
             _ => "Error",
         };
         write!(
@@ -198,14 +219,41 @@ impl Response {
     }
 }
 
+/// Longest time one request may take to arrive (s).
+const REQUEST_DEADLINE: Duration = Duration::from_secs(5);
+/// Most connections served at once; more get `503` at once.
+pub const MAX_CONNECTIONS: usize = 64;
+
+/// A reader that fails once its deadline has passed, so that a client sending a byte now and
+/// then cannot hold a thread.
+struct Deadline<R> {
+    inner: R,
+    end: Instant,
+}
+
+impl<R: Read> Read for Deadline<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if Instant::now() >= self.end {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                "the request took too long to arrive",
+            ));
+        }
+        self.inner.read(buf)
+    }
+}
+
 fn handle_connection<H: Fn(&Request) -> Response>(stream: TcpStream, handler: &H) {
-    // A client that stalls cannot hold its thread for long.
-    let _ = stream.set_read_timeout(Some(Duration::from_secs(5)));
-    let _ = stream.set_write_timeout(Some(Duration::from_secs(5)));
+    // Each read waits at most a second; the whole request at most REQUEST_DEADLINE.
+    let _ = stream.set_read_timeout(Some(Duration::from_secs(1)));
+    let _ = stream.set_write_timeout(Some(REQUEST_DEADLINE));
     let Ok(read_half) = stream.try_clone() else {
         return;
     };
-    let mut reader = BufReader::new(read_half);
+    let mut reader = BufReader::new(Deadline {
+        inner: read_half,
+        end: Instant::now() + REQUEST_DEADLINE,
+    });
     let response = match Request::read(&mut reader) {
         Ok(req) => handler(&req),
         Err(e) => Response::error(400, e),
@@ -215,29 +263,55 @@ fn handle_connection<H: Fn(&Request) -> Response>(stream: TcpStream, handler: &H
     let _ = response.write_to(&mut w);
 }
 
+/// Decrements the open-connection count when a connection's thread ends.
+struct Slot<'a>(&'a AtomicUsize);
+
+impl Drop for Slot<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 /// Serve `listener` until `stop` is set (checked every few milliseconds): each connection gets
-/// its own thread, one request, `handler`'s response, and is closed.
+/// its own thread, one request, `handler`'s response, and is closed. At most
+/// [`MAX_CONNECTIONS`] are served at once (more get `503`); a failed `accept` (out of file
+/// descriptors, an aborted connection) is retried after a pause rather than ending the server.
 pub fn serve<H>(listener: &TcpListener, handler: &H, stop: &AtomicBool) -> std::io::Result<()>
 where
     H: Fn(&Request) -> Response + Sync,
 {
     listener.set_nonblocking(true)?;
+    let open = AtomicUsize::new(0);
     std::thread::scope(|scope| {
         while !stop.load(Ordering::Relaxed) {
             match listener.accept() {
                 Ok((stream, _)) => {
-                    stream.set_nonblocking(false)?;
-                    scope.spawn(move || handle_connection(stream, handler));
+                    if stream.set_nonblocking(false).is_err() {
+                        continue;
+                    }
+                    if open.fetch_add(1, Ordering::Relaxed) >= MAX_CONNECTIONS {
+                        open.fetch_sub(1, Ordering::Relaxed);
+                        let mut w = stream;
+                        let _ = w.set_write_timeout(Some(Duration::from_millis(100)));
+                        let _ = Response::error(503, "too many connections").write_to(&mut w);
+                        continue;
+                    }
+                    let slot = Slot(&open);
+                    // If the system refuses a thread the connection (moved into the closure)
+                    // is dropped and its slot freed.
+                    let _ = std::thread::Builder::new().spawn_scoped(scope, move || {
+                        let _slot = slot;
+                        handle_connection(stream, handler)
+                    });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                     std::thread::sleep(Duration::from_millis(5));
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(e),
+                Err(_) => std::thread::sleep(Duration::from_millis(50)),
             }
         }
-        Ok(())
-    })
+    });
+    Ok(())
 }
 
 #[cfg(test)]
@@ -261,6 +335,30 @@ mod tests {
     }
 
     #[test]
+    fn an_empty_line_before_the_request_is_ignored() {
+        let r = parse("\r\nGET /api/state HTTP/1.1\r\n\r\n").expect("valid");
+        assert_eq!(r.path, "/api/state");
+    }
+
+    #[test]
+    fn a_slow_request_meets_its_deadline() {
+        struct Drip;
+        impl Read for Drip {
+            fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+                std::thread::sleep(Duration::from_millis(20));
+                buf[0] = b'a';
+                Ok(1)
+            }
+        }
+        let mut r = BufReader::new(Deadline {
+            inner: Drip,
+            end: Instant::now() + Duration::from_millis(200),
+        });
+        let err = Request::read(&mut r).expect_err("never ends");
+        assert!(err.contains("too long"), "{err}");
+    }
+
+    #[test]
     fn reads_and_drops_a_body() {
         let r = parse("POST /x HTTP/1.1\r\nContent-Length: 5\r\n\r\nhello").expect("valid");
         assert_eq!(r.path, "/x");
@@ -272,6 +370,15 @@ mod tests {
         assert!(parse("GET\r\n\r\n").is_err());
         assert!(parse("GET / SPDY/3\r\n\r\n").is_err());
         assert!(parse("GET /a?b=%zz HTTP/1.1\r\n\r\n").is_err());
+        assert!(parse("GET /a?b=%+f HTTP/1.1\r\n\r\n").is_err());
+        assert!(parse("GET /a?b=%4 HTTP/1.1\r\n\r\n").is_err());
+        assert!(parse("GET / HTTP/1.1\r\nno colon\r\n\r\n").is_err());
+        assert!(parse("POST / HTTP/1.1\r\nTransfer-Encoding: chunked\r\n\r\n").is_err());
+        assert!(parse("POST / HTTP/1.1\r\nContent-Length: 1\r\nContent-Length: 2\r\n\r\nab").is_err());
+        let many = format!("GET / HTTP/1.1\r\n{}\r\n", "A: b\r\n".repeat(MAX_HEADERS + 1));
+        assert!(parse(&many).is_err());
+        let enough = format!("GET / HTTP/1.1\r\n{}\r\n", "A: b\r\n".repeat(MAX_HEADERS));
+        assert!(parse(&enough).is_ok());
         assert!(parse("GET / HTTP/1.1\r\nContent-Length: lots\r\n\r\n").is_err());
         assert!(parse("").is_err());
         let long = format!("GET /{} HTTP/1.1\r\n\r\n", "a".repeat(MAX_LINE + 10));
