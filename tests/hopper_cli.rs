@@ -407,6 +407,8 @@ fn hopper_live_serves_the_page_and_the_api_then_exits() {
     assert!(!ok && err.contains("--exit-after"), "{err}");
     let (ok, _, err) = run_ihmpc(&["hopper", "live", "--horizon", "100000000000000"]);
     assert!(!ok && err.contains("--horizon"), "{err}");
+    let (ok, _, err) = run_ihmpc(&["hopper", "live", "--plant-config", "/no/such/plant.toml"]);
+    assert!(!ok && err.contains("--plant-config"), "{err}");
     let (ok, _, err) = run_ihmpc(&["hopper", "live", "--host", "no such host", "--port", "1"]);
     assert!(!ok && err.contains("--host"), "{err}");
 }

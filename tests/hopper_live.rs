@@ -111,6 +111,21 @@ fn the_plant_and_the_planner_can_be_changed() {
     assert_eq!(s.top_length, 0.8);
     assert_eq!(s.nominal_top_length, 0.5);
     assert!(live.plant().total_mass() > gait.hopper.total_mass());
+    // A plant from a configuration keeps its settings when the top length changes.
+    let mut config = gait.hopper.config().clone();
+    config.friction = 0.5;
+    live.set_plant(config.clone()).expect("plant");
+    live.set_top_length(0.7).expect("plant");
+    assert_eq!(live.plant().config().friction, 0.5);
+    assert_eq!(live.plant().segments()[2].length, 0.7);
+    config.time_step = 0.01;
+    let e = live.set_plant(config).expect_err("another time step");
+    assert!(e.to_string().contains("time_step"), "{e}");
+    assert_eq!(
+        live.plant().segments()[2].length,
+        0.7,
+        "a refused plant changes nothing"
+    );
     live.set_controller(Controller::Mpc).expect("controller");
     live.advance_by(3).expect("steps");
     let s = live.snapshot();

@@ -82,6 +82,10 @@ struct LiveArgs {
     /// Seed of the drawn starts (perturbed, lying, upside down).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// TOML model of the plant (defaults: the paper's hopper); the planner keeps the nominal
+    /// model.
+    #[arg(long)]
+    plant_config: Option<PathBuf>,
     /// Start with the clock paused (advance with the page's step button or `POST /api/step`).
     #[arg(long)]
     paused: bool,
@@ -649,6 +653,10 @@ fn live(a: &LiveArgs) -> Result<()> {
     {
         bail!("--torque-limit must be positive and finite, got {t}");
     }
+    let plant_config = match &a.plant_config {
+        Some(p) => Some(HopperConfig::from_file(p).context("--plant-config")?),
+        None => None,
+    };
     let listener = std::net::TcpListener::bind((a.host.as_str(), a.port))
         .with_context(|| format!("--host/--port: cannot listen on {}:{}", a.host, a.port))?;
     let mut gait_config = ihmpc::experiments::hopper::GaitConfig::default();
@@ -663,6 +671,9 @@ fn live(a: &LiveArgs) -> Result<()> {
         seed: a.seed,
     };
     let mut session = HopperLive::new(gait, &fit, options)?;
+    if let Some(cfg) = plant_config {
+        session.set_plant(cfg).context("--plant-config")?;
+    }
     if a.paused {
         session.set_clock(Some(true), None)?;
     }

@@ -28,7 +28,7 @@ use crate::experiments::hopper_trials::{
 };
 use crate::model::{RunningCost, Vector};
 use crate::systems::hopper::dynamics::{NC, SPHERES};
-use crate::systems::hopper::{ContactImpulse, Hopper, HopperCost, NU, NX};
+use crate::systems::hopper::{ContactImpulse, Hopper, HopperConfig, HopperCost, NU, NX};
 use crate::value::ValueModel;
 use serde::Serialize;
 use std::net::TcpListener;
@@ -397,7 +397,8 @@ impl HopperLive {
     }
 
     /// Give the plant a top segment of `length` m (mass by the density rule, inertia by the
-    /// cylinder rule); the planner keeps the nominal model (§VII-C).
+    /// cylinder rule), the rest of the plant as it is; the planner keeps the nominal model
+    /// (§VII-C).
     pub fn set_top_length(&mut self, length: f64) -> Result<()> {
         if !(length.is_finite() && (0.1..=2.0).contains(&length)) {
             return Err(Error::invalid(
@@ -405,9 +406,25 @@ impl HopperLive {
                 format!("must be between 0.1 and 2 m, got {length}"),
             ));
         }
-        let mut config = self.gait.hopper.config().clone();
+        let mut config = self.plant.config().clone();
         config.top_length = Some(length);
+        self.set_plant(config)
+    }
+
+    /// Simulate the plant `config` (any hopper with the planner's time step); the planner
+    /// keeps the nominal model.
+    pub fn set_plant(&mut self, config: HopperConfig) -> Result<()> {
         config.validate()?;
+        let h = self.gait.hopper.time_step();
+        if (config.time_step - h).abs() > 1e-15 {
+            return Err(Error::invalid(
+                "time_step",
+                format!(
+                    "the plant's {} s differs from the planner's {h} s",
+                    config.time_step
+                ),
+            ));
+        }
         let plant = Hopper::new(config)?;
         self.plant_cost = HopperCost {
             hopper: plant.clone(),
