@@ -309,3 +309,83 @@ fn the_clock_runs_the_session_in_real_time() {
         server.join().expect("server thread").expect("served");
     });
 }
+
+/// The browser for [`the_page_runs_in_a_headless_browser`]: `IHMPC_CHROMIUM`, or Debian's
+/// `/usr/bin/chromium`.
+fn chromium() -> Option<std::path::PathBuf> {
+    let path = std::env::var_os("IHMPC_CHROMIUM")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| "/usr/bin/chromium".into());
+    path.exists().then_some(path)
+}
+
+/// The page's script runs in a real browser: it polls the API, draws frames and shows the
+/// state, with no script error. Needs Chromium; with `IHMPC_BROWSER_TEST=1` (set by CI, which
+/// installs it) a missing browser fails the test, otherwise the test says it was skipped.
+#[test]
+fn the_page_runs_in_a_headless_browser() {
+    let required = std::env::var("IHMPC_BROWSER_TEST").is_ok_and(|v| v == "1");
+    let Some(browser) = chromium() else {
+        assert!(
+            !required,
+            "IHMPC_BROWSER_TEST=1 but no Chromium at /usr/bin/chromium or IHMPC_CHROMIUM"
+        );
+        eprintln!("skipped: no Chromium (set IHMPC_CHROMIUM or install Debian's chromium)");
+        return;
+    };
+    let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
+    let addr = listener.local_addr().expect("address");
+    let profile = std::env::temp_dir().join(format!("ihmpc-chromium-{}", std::process::id()));
+    let live = session();
+    let stop = AtomicBool::new(false);
+    let dom = std::thread::scope(|scope| {
+        let server = scope.spawn(|| serve(&listener, live, true, &stop));
+        let out = std::process::Command::new(&browser)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--virtual-time-budget=3000",
+                "--dump-dom",
+            ])
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .arg(format!("http://{addr}/"))
+            .output()
+            .expect("run chromium");
+        stop.store(true, Ordering::Relaxed);
+        server.join().expect("server thread").expect("served");
+        assert!(
+            out.status.success(),
+            "chromium: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    });
+    let _ = std::fs::remove_dir_all(&profile);
+    let frames: usize = dom
+        .split("data-frames=\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no frame counter on the canvas: {dom}"));
+    assert!(frames >= 2, "{frames} frames drawn");
+    let cell = |id: &str| -> String {
+        let tag = format!("id=\"{id}\"");
+        dom.split(&tag)
+            .nth(1)
+            .and_then(|r| r.split_once('>'))
+            .and_then(|(_, r)| r.split('<').next())
+            .unwrap_or_default()
+            .to_string()
+    };
+    assert_eq!(cell("error"), "", "the page shows an error");
+    assert_eq!(cell("status"), "running");
+    assert!(cell("time").ends_with(" s"), "time: {:?}", cell("time"));
+    assert!(cell("mspeed").ends_with(" m/s"), "speed: {:?}", cell("mspeed"));
+    assert!(cell("plan").contains(" ms, "), "plan: {:?}", cell("plan"));
+}
