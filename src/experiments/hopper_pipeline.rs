@@ -599,20 +599,10 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         &criterion,
     )?;
     pb.inc(1);
-    let long_rec = off.trials(
-        &long,
-        ihmpc,
-        config.horizon,
-        &start_states[..k],
-        &[],
-        rec_steps,
-        &criterion,
-        &|| pb.inc(1),
-    )?;
-    let mut top_sweep = Vec::with_capacity(config.model_error_sweep.len());
-    for &length in &config.model_error_sweep {
-        let outcomes = off.trials(
-            &plant_with_top(length)?,
+    // The first `k` recovery starts on a plant.
+    let recover_on = |plant: &Hopper| {
+        off.trials(
+            plant,
             ihmpc,
             config.horizon,
             &start_states[..k],
@@ -620,7 +610,12 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             rec_steps,
             &criterion,
             &|| pb.inc(1),
-        )?;
+        )
+    };
+    let long_rec = recover_on(&long)?;
+    let mut top_sweep = Vec::with_capacity(config.model_error_sweep.len());
+    for &length in &config.model_error_sweep {
+        let outcomes = recover_on(&plant_with_top(length)?)?;
         top_sweep.push(ModelErrorRow {
             top_length: length,
             recovery: Tally::of(&outcomes),
