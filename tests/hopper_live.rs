@@ -185,8 +185,25 @@ fn a_reset_or_a_new_planner_shows_no_stale_plan() {
     assert_eq!(live.snapshot().phase, None);
     live.advance_by(1).expect("step");
     assert_eq!(live.snapshot().plan.len(), 11);
+    // The terminal target is the nearest cycle point at the plan's end, for IHMPC only.
+    let s = live.snapshot();
+    let (gait, fit) = offline();
+    let phase = s.phase.expect("a phase after a plan");
+    let mut target = fit.value.states[phase];
+    target[0] = s.plan[10][0][0];
+    let expected = gait.hopper.points(&target);
+    let got = s.terminal_target.expect("a terminal target");
+    for (p, q) in got.iter().zip(&expected) {
+        assert!((p[0] - q[0]).abs() < 1e-12 && (p[1] - q[1]).abs() < 1e-12);
+    }
     live.set_controller(Controller::Mpc).expect("controller");
     assert!(live.snapshot().plan.is_empty());
+    live.advance_by(1).expect("step");
+    assert_eq!(
+        live.snapshot().terminal_target,
+        None,
+        "plain MPC has no terminal cost"
+    );
 }
 
 /// One request on a fresh connection: status and body.

@@ -156,6 +156,9 @@ pub struct Snapshot {
     pub failed_plans: usize,
     /// Phase of the cycle point nearest to the plan's end (none before the first plan).
     pub phase: Option<usize>,
+    /// That cycle point as chain points, moved along `x` to the plan's end: the state whose
+    /// value model is the plan's terminal cost (none before the first plan, and for plain MPC).
+    pub terminal_target: Option<[[f64; 2]; 4]>,
     /// `ihmpc` or `mpc`.
     pub controller: Controller,
     /// Planning horizon (steps).
@@ -460,6 +463,18 @@ impl HopperLive {
         Ok(())
     }
 
+    /// The cycle point nearest to the plan's end, moved along `x` (the value's invariant
+    /// coordinate) to the plan's end, as chain points of the planner's model.
+    fn terminal_target(&self) -> Option<[[f64; 2]; 4]> {
+        if !self.planned || self.controller != Controller::Ihmpc {
+            return None;
+        }
+        let end = self.planner.workspace().states().last()?;
+        let mut x = *self.value.states.get(self.planner.phase())?;
+        x[0] = end[0];
+        Some(self.gait.hopper.points(&x))
+    }
+
     /// Everything the page draws.
     pub fn snapshot(&self) -> Snapshot {
         let h = self.plant.time_step();
@@ -512,6 +527,7 @@ impl HopperLive {
             plan_ms: self.plan_seconds * 1e3,
             failed_plans: self.failed_plans,
             phase: self.planned.then(|| self.planner.phase()),
+            terminal_target: self.terminal_target(),
             controller: self.controller,
             horizon: self.options.horizon,
             top_length: segments[2].length,
