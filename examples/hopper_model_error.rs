@@ -20,19 +20,28 @@ use ihmpc::experiments::hopper_trials::{self as ht, Controller, Criterion};
 use ihmpc::systems::hopper::{Hopper, HopperCost};
 use rayon::prelude::*;
 
+/// The comma-separated list in environment variable `name`, or `default` without it.
+fn env_list<T>(name: &str, default: Vec<T>) -> anyhow::Result<Vec<T>>
+where
+    T: std::str::FromStr,
+    T::Err: std::error::Error + Send + Sync + 'static,
+{
+    match std::env::var(name) {
+        Ok(s) => s
+            .split(',')
+            .map(|x| x.trim().parse::<T>())
+            .collect::<Result<_, _>>()
+            .context(name.to_string()),
+        Err(_) => Ok(default),
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let gait_config: GaitConfig = match std::env::var("GAIT") {
         Ok(s) => serde_json::from_str(&s).context("GAIT")?,
         Err(_) => GaitConfig::default(),
     };
-    let tops: Vec<f64> = match std::env::var("TOPS") {
-        Ok(s) => s
-            .split(',')
-            .map(|x| x.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .context("TOPS")?,
-        Err(_) => vec![0.8],
-    };
+    let tops: Vec<f64> = env_list("TOPS", vec![0.8])?;
     let top_mass: Option<f64> = match std::env::var("TOP_MASS") {
         Ok(s) => Some(s.trim().parse().context("TOP_MASS")?),
         Err(_) => None,
@@ -42,14 +51,7 @@ fn main() -> anyhow::Result<()> {
         Ok(s) => Some(s.trim().parse().context("ITERS")?),
         Err(_) => None,
     };
-    let horizons: Vec<usize> = match std::env::var("HORIZONS") {
-        Ok(s) => s
-            .split(',')
-            .map(|x| x.trim().parse::<usize>())
-            .collect::<Result<_, _>>()
-            .context("HORIZONS")?,
-        Err(_) => vec![10, 20],
-    };
+    let horizons: Vec<usize> = env_list("HORIZONS", vec![10, 20])?;
     let (gait, mut fit) = hp::offline(&gait_config)?;
     if std::env::var("NO_WRAP").is_ok_and(|v| v == "1") {
         fit.value.periodic.clear();

@@ -229,14 +229,33 @@ fn call(addr: std::net::SocketAddr, method: &str, target: &str) -> (u16, serde_j
     (status, serde_json::from_str(&body).expect("a JSON body"))
 }
 
-#[test]
-fn the_http_api_answers_as_documented() {
+/// Run `body` against a server on a fresh session (its clock running if `realtime`), and stop
+/// the server afterwards, also when `body` panics.
+fn with_server<T>(realtime: bool, body: impl FnOnce(std::net::SocketAddr) -> T) -> T {
+    struct StopOnDrop<'a>(&'a AtomicBool);
+    impl Drop for StopOnDrop<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
     let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
     let addr = listener.local_addr().expect("address");
     let live = session();
     let stop = AtomicBool::new(false);
     std::thread::scope(|scope| {
-        let server = scope.spawn(|| serve(&listener, live, false, &stop));
+        let server = scope.spawn(|| serve(&listener, live, realtime, &stop));
+        let out = {
+            let _stop = StopOnDrop(&stop);
+            body(addr)
+        };
+        server.join().expect("server thread").expect("served");
+        out
+    })
+}
+
+#[test]
+fn the_http_api_answers_as_documented() {
+    with_server(false, |addr| {
         let (status, page) = request(addr, "GET / HTTP/1.1\r\n\r\n");
         assert_eq!(status, 200);
         assert!(page.contains("<canvas") && page.contains("/api/state"));
@@ -296,19 +315,12 @@ fn the_http_api_answers_as_documented() {
         let (_, s) = call(addr, "POST", "/api/reset?start=upside_down");
         assert_eq!(s["step"], 0);
         assert!(s["com"][1].as_f64().expect("COM height") > 0.3);
-        stop.store(true, Ordering::Relaxed);
-        server.join().expect("server thread").expect("served");
     });
 }
 
 #[test]
 fn the_clock_runs_the_session_in_real_time() {
-    let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
-    let addr = listener.local_addr().expect("address");
-    let live = session();
-    let stop = AtomicBool::new(false);
-    std::thread::scope(|scope| {
-        let server = scope.spawn(|| serve(&listener, live, true, &stop));
+    with_server(true, |addr| {
         std::thread::sleep(std::time::Duration::from_millis(500));
         let (_, s) = call(addr, "GET", "/api/state");
         // About 25 steps in half a second; generous bounds for a loaded machine.
@@ -322,8 +334,6 @@ fn the_clock_runs_the_session_in_real_time() {
             s["step"].as_u64().expect("step") <= paused_at + 1,
             "a paused clock stops"
         );
-        stop.store(true, Ordering::Relaxed);
-        server.join().expect("server thread").expect("served");
     });
 }
 
@@ -350,13 +360,8 @@ fn the_page_runs_in_a_headless_browser() {
         eprintln!("skipped: no Chromium (set IHMPC_CHROMIUM or install Debian's chromium)");
         return;
     };
-    let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
-    let addr = listener.local_addr().expect("address");
     let profile = std::env::temp_dir().join(format!("ihmpc-chromium-{}", std::process::id()));
-    let live = session();
-    let stop = AtomicBool::new(false);
-    let dom = std::thread::scope(|scope| {
-        let server = scope.spawn(|| serve(&listener, live, true, &stop));
+    let dom = with_server(true, |addr| {
         let out = std::process::Command::new(&browser)
             .args([
                 "--headless",
@@ -374,8 +379,6 @@ fn the_page_runs_in_a_headless_browser() {
             .arg(format!("http://{addr}/"))
             .output()
             .expect("run chromium");
-        stop.store(true, Ordering::Relaxed);
-        server.join().expect("server thread").expect("served");
         assert!(
             out.status.success(),
             "chromium: {}",
