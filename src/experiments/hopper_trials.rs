@@ -82,6 +82,12 @@ pub struct Run {
 /// [`simulate`]: no motion of this robot comes near it.
 pub const DIVERGED_SPEED: f64 = 1e3;
 
+/// Whether a plant state counts as diverged: a coordinate not finite, or a velocity beyond
+/// [`DIVERGED_SPEED`].
+pub fn diverged(x: &Vector<NX>) -> bool {
+    !(x.iter().all(|v| v.is_finite()) && x.fixed_rows::<5>(5).amax() <= DIVERGED_SPEED)
+}
+
 /// Drive `plant` from `start` for `steps` control steps with `planner` (one warm-started
 /// planning call per step, [`Ihmpc::plan`], then [`Ihmpc::action`]), applying `pushes`.
 /// A plant state that turns non-finite, or a velocity beyond [`DIVERGED_SPEED`], ends the run
@@ -131,7 +137,7 @@ where
         let u = planner.action(&x);
         run.controls.push(u);
         x = plant.step(&x, &u);
-        if !(x.iter().all(|v| v.is_finite()) && x.fixed_rows::<5>(5).amax() <= DIVERGED_SPEED) {
+        if diverged(&x) {
             run.diverged_at = Some(t + 1);
             return Ok(run);
         }

@@ -24,7 +24,7 @@ use crate::controller::Ihmpc;
 use crate::error::{Error, Result};
 use crate::experiments::hopper::{GaitStage, ValueStage};
 use crate::experiments::hopper_trials::{
-    Controller, DIVERGED_SPEED, Offline, StartDistribution, StartKind, recovery_start,
+    Controller, DIVERGED_SPEED, Offline, StartDistribution, StartKind, diverged, recovery_start,
 };
 use crate::model::{RunningCost, Vector};
 use crate::systems::hopper::dynamics::{NC, SPHERES};
@@ -218,7 +218,7 @@ impl HopperLive {
         let x = gait.cycle.states[0];
         let plant = gait.hopper.clone();
         let plant_cost = gait.cost.clone();
-        let period = gait.cycle.states.len().max(1);
+        let period = gait.cycle.states.len();
         Ok(HopperLive {
             value: fit.value.clone(),
             options,
@@ -287,7 +287,7 @@ impl HopperLive {
         let u = self.planner.action(&self.x);
         let report = self.plant.step_report(&self.x, &u);
         let next = report.next;
-        if !(next.iter().all(|v| v.is_finite()) && next.fixed_rows::<5>(5).amax() <= DIVERGED_SPEED) {
+        if diverged(&next) {
             self.status = Status::Diverged;
             return Err(Error::Solver {
                 solver: "the live simulation",
