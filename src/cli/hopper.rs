@@ -162,6 +162,16 @@ struct TaskArgs {
 }
 
 impl TaskArgs {
+    /// Refuse a bad `--torque-limit` before the offline stages run.
+    fn check(&self) -> Result<()> {
+        if let Some(t) = self.torque_limit
+            && !(t.is_finite() && t > 0.0)
+        {
+            bail!("--torque-limit must be positive and finite, got {t}");
+        }
+        Ok(())
+    }
+
     /// `--target-speed` fixes the cost's target (no calibration); `--gait-speed` sets the speed
     /// the calibration aims at.
     fn apply(&self, gait: &mut ihmpc::experiments::hopper::GaitConfig) {
@@ -573,11 +583,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
         Some(p) => Hopper::new(HopperConfig::from_file(p)?).context("--plant-config")?,
         None => Hopper::paper(),
     };
-    if let Some(t) = a.task.torque_limit
-        && !(t.is_finite() && t > 0.0)
-    {
-        bail!("--torque-limit must be positive and finite, got {t}");
-    }
+    a.task.check()?;
     let mut gait_config = ihmpc::experiments::hopper::GaitConfig::default();
     a.task.apply(&mut gait_config);
     let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
@@ -648,11 +654,7 @@ fn live(a: &LiveArgs) -> Result<()> {
                 .ok_or_else(|| anyhow!("--exit-after must be a positive number of seconds, got {t}"))?,
         ),
     };
-    if let Some(t) = a.task.torque_limit
-        && !(t.is_finite() && t > 0.0)
-    {
-        bail!("--torque-limit must be positive and finite, got {t}");
-    }
+    a.task.check()?;
     let plant_config = match &a.plant_config {
         Some(p) => Some(HopperConfig::from_file(p).context("--plant-config")?),
         None => None,

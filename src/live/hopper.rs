@@ -172,6 +172,23 @@ pub struct Snapshot {
     pub contacts: Vec<[f64; 3]>,
 }
 
+/// A planner of kind `controller` with the session's options (the experiments' settings,
+/// [`Offline::planner`]).
+fn planner(
+    gait: &GaitStage,
+    value: &ValueModel<NX, NU>,
+    options: &LiveOptions,
+    controller: Controller,
+) -> Result<Ihmpc<Hopper, HopperCost, NX, NU>> {
+    let offline = Offline {
+        gait,
+        value,
+        restart_every_step: options.restart_every_step,
+        torque_limit: options.torque_limit,
+    };
+    offline.planner(controller, options.horizon)
+}
+
 /// One live session: the offline results, the plant, the planner and the plant's state.
 pub struct HopperLive {
     gait: GaitStage,
@@ -208,13 +225,7 @@ impl HopperLive {
         if gait.cycle.states.is_empty() {
             return Err(Error::invalid("cycle", "the limit cycle has no states"));
         }
-        let offline = Offline {
-            gait: &gait,
-            value: &fit.value,
-            restart_every_step: options.restart_every_step,
-            torque_limit: options.torque_limit,
-        };
-        let planner = offline.planner(Controller::Ihmpc, options.horizon)?;
+        let planner = planner(&gait, &fit.value, &options, Controller::Ihmpc)?;
         let x = gait.cycle.states[0];
         let plant = gait.hopper.clone();
         let plant_cost = gait.cost.clone();
@@ -387,13 +398,7 @@ impl HopperLive {
 
     /// Switch the planner (a fresh one, with the session's options).
     pub fn set_controller(&mut self, controller: Controller) -> Result<()> {
-        let offline = Offline {
-            gait: &self.gait,
-            value: &self.value,
-            restart_every_step: self.options.restart_every_step,
-            torque_limit: self.options.torque_limit,
-        };
-        self.planner = offline.planner(controller, self.options.horizon)?;
+        self.planner = planner(&self.gait, &self.value, &self.options, controller)?;
         self.controller = controller;
         self.planned = false;
         Ok(())
