@@ -1,6 +1,8 @@
 //! The model-error experiment of §VII-B (Fig. 5) under several planner settings: the plant's
 //! top segment is longer, the planner keeps the nominal model, and each run starts on the cycle
-//! for 30 s and is judged by the pipeline's criterion (docs/hopper-ihmpc.md, Stage 5).
+//! for 30 s and is judged by the pipeline's model-error criterion ("hops": forward at 50-150% of
+//! the cycle's speed) and by the recovery one ("strict": +- 20%) (docs/hopper-ihmpc.md,
+//! Stage 5).
 //!
 //! `cargo run --release --example hopper_model_error`
 //!
@@ -66,7 +68,8 @@ fn main() -> anyhow::Result<()> {
             }
         }
     }
-    let criterion = Criterion::for_gait(&gait);
+    let criterion = Criterion::for_model_error(&gait);
+    let strict = Criterion::for_gait(&gait);
     let lines: Vec<String> = grid
         .par_iter()
         .map(|&(top, scale, restarts, horizon)| -> anyhow::Result<String> {
@@ -105,9 +108,14 @@ fn main() -> anyhow::Result<()> {
             };
             let o = ht::judge(&plant, &cost, &fit.value, &run, &criterion);
             Ok(format!(
-                "top {top} factor {scale} restarts {restarts} horizon {horizon}: success {} \
-                 speed {:.3} cost {:.1} iterations {:.2} | {}",
-                o.success, o.mean_speed, o.average_cost_window, o.mean_iterations, o.reason
+                "top {top} factor {scale} restarts {restarts} horizon {horizon}: hops {} \
+                 (strict {}) speed {:.3} cost {:.1} iterations {:.2} | {}",
+                o.success,
+                strict.rejudge(&o)?.success,
+                o.mean_speed,
+                o.average_cost_window,
+                o.mean_iterations,
+                o.reason
             ))
         })
         .collect::<anyhow::Result<_>>()?;

@@ -315,8 +315,14 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
     let speed = s["cycle"]["mean_speed"].as_f64().unwrap();
     assert!((speed - 1.0).abs() <= 0.005, "{speed}");
     assert!(s["model_error"]["success"].is_boolean());
+    assert!(s["model_error"]["strict_success"].is_boolean());
+    // Judged by the model-error criterion: the cycle's speed +- 50%.
+    let tolerance = s["model_error"]["criterion"]["speed_tolerance"].as_f64().unwrap();
+    assert!((tolerance - 0.5 * speed).abs() < 1e-12, "{tolerance}");
+    assert_eq!(s["model_error"]["recovery_strict"]["trials"], 1);
     assert_eq!(s["model_error"]["sweep"][0]["top_length"], 0.6);
     assert_eq!(s["model_error"]["sweep"][0]["recovery"]["trials"], 1);
+    assert_eq!(s["model_error"]["sweep"][0]["recovery_strict"]["trials"], 1);
     assert!(out.join("recovery.json").exists());
 
     for (text, field) in [

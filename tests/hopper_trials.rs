@@ -252,3 +252,46 @@ fn a_torque_limit_holds_in_every_plan_and_keeps_a_thrown_start_on_the_ground() {
     let e = bad.planner(Controller::Ihmpc, 10).err().unwrap().to_string();
     assert!(e.contains("torque_limit"), "{e}");
 }
+
+#[test]
+fn the_model_error_criterion_widens_the_speed_band_and_rejudges_an_outcome() {
+    let g = gait();
+    let strict = Criterion::for_gait(g);
+    let hops = Criterion::for_model_error(g);
+    assert_eq!(hops.window_steps, strict.window_steps);
+    assert!((hops.speed_tolerance - 2.5 * strict.speed_tolerance).abs() < 1e-12);
+    let (run, o) = offline()
+        .trial(
+            &g.hopper,
+            Controller::Ihmpc,
+            10,
+            &g.cycle.states[0],
+            100,
+            &[],
+            &strict,
+        )
+        .unwrap();
+    assert!(o.success, "{o:?}");
+    // Rejudging reuses the window statistics: the same verdict as judging the run again.
+    let plant_cost = HopperCost {
+        hopper: g.hopper.clone(),
+        ..g.cost.clone()
+    };
+    let judged = trials::judge(&g.hopper, &plant_cost, &fit().value, &run, &hops);
+    assert_eq!(hops.rejudge(&o).unwrap(), judged);
+    // A hopper at 70% of the cycle's speed hops by the model-error criterion only.
+    let slow = trials::Outcome {
+        mean_speed: 0.7 * strict.speed,
+        ..o.clone()
+    };
+    let r = strict.rejudge(&slow).unwrap();
+    assert!(!r.success && r.reason.contains("mean speed"), "{r:?}");
+    assert!(hops.rejudge(&slow).unwrap().success);
+    // Another window cannot reuse the statistics.
+    let other = Criterion {
+        window_steps: 40,
+        ..strict
+    };
+    let e = other.rejudge(&o).err().unwrap().to_string();
+    assert!(e.contains("window_steps"), "{e}");
+}

@@ -548,8 +548,10 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
                      "other_horizons": s.recovery.other_horizons.iter()
                          .map(|(h, r)| (h.clone(), r.all.clone())).collect::<std::collections::BTreeMap<_, _>>()},
         "pushes": s.pushes,
-        "model_error": {"success": s.model_error.success, "mean_speed": s.model_error.mean_speed,
-                        "recovery": s.model_error.recovery, "sweep": s.model_error.sweep},
+        "model_error": {"success": s.model_error.success, "strict_success": s.model_error.strict_success,
+                        "mean_speed": s.model_error.mean_speed,
+                        "recovery": s.model_error.recovery, "recovery_strict": s.model_error.recovery_strict,
+                        "sweep": s.model_error.sweep},
         "plain_mpc": {"success_rate": s.plain_mpc.success_rate, "ihmpc_success_rate": s.plain_mpc.ihmpc_success_rate,
                       "shortest_horizon_that_hops": s.plain_mpc.shortest_horizon_that_hops},
         "seconds": s.seconds,

@@ -109,7 +109,7 @@ impl Default for PipelineConfig {
             push_seconds: 10.0,
             model_error_top_length: 0.8,
             model_error_seconds: 30.0,
-            model_error_trials: 12,
+            model_error_trials: 30,
             model_error_sweep: vec![0.55, 0.6, 0.65, 0.7],
             comparison_trials: 12,
             plain_mpc_horizons: vec![10, 20, 40],
@@ -308,14 +308,21 @@ pub struct RecoveryAtHorizon {
 pub struct ModelErrorSummary {
     /// Top-segment length of the plant (m).
     pub top_length: f64,
-    /// Whether the run from the cycle hops at the end.
+    /// Whether the run from the cycle hops at the end, by [`ModelErrorSummary::criterion`].
     pub success: bool,
+    /// Whether it also meets the recovery experiment's criterion (the nominal speed +- 20%).
+    pub strict_success: bool,
     /// Its mean speed over the whole run (m/s).
     pub mean_speed: f64,
     /// Its outcome.
     pub outcome: Outcome,
-    /// Recovery starts on the modified plant.
+    /// The criterion of this experiment ([`Criterion::for_model_error`]: hopping forward at
+    /// 50-150% of the cycle's speed).
+    pub criterion: Criterion,
+    /// Recovery starts on the modified plant, by [`ModelErrorSummary::criterion`].
     pub recovery: Tally,
+    /// The same runs by the recovery experiment's criterion.
+    pub recovery_strict: Tally,
     /// The same starts on plants with the other top-segment lengths of
     /// [`PipelineConfig::model_error_sweep`].
     #[serde(default)]
@@ -327,8 +334,10 @@ pub struct ModelErrorSummary {
 pub struct ModelErrorRow {
     /// Top-segment length of the plant (m).
     pub top_length: f64,
-    /// Recovery starts on that plant.
+    /// Recovery starts on that plant, by the model-error criterion.
     pub recovery: Tally,
+    /// The same runs by the recovery experiment's criterion.
+    pub recovery_strict: Tally,
 }
 
 /// Plain MPC at one horizon.
@@ -584,6 +593,14 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         Hopper::new(cfg)
     };
     let long = plant_with_top(config.model_error_top_length)?;
+    let me_criterion = Criterion::for_model_error(&gait);
+    let strict = |outcomes: &[Outcome]| -> Result<Tally> {
+        let judged = outcomes
+            .iter()
+            .map(|o| criterion.rejudge(o))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Tally::of(&judged))
+    };
     let k = config.model_error_trials.min(start_states.len());
     let pb = bar(
         1 + k * (1 + config.model_error_sweep.len()),
@@ -596,8 +613,9 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         &gait.cycle.states[0],
         steps_of(config.model_error_seconds, h),
         &[],
-        &criterion,
+        &me_criterion,
     )?;
+    let long_strict = criterion.rejudge(&long_outcome)?;
     pb.inc(1);
     // The first `k` recovery starts on a plant.
     let recover_on = |plant: &Hopper| {
@@ -608,7 +626,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             &start_states[..k],
             &[],
             rec_steps,
-            &criterion,
+            &me_criterion,
             &|| pb.inc(1),
         )
     };
@@ -619,6 +637,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         top_sweep.push(ModelErrorRow {
             top_length: length,
             recovery: Tally::of(&outcomes),
+            recovery_strict: strict(&outcomes)?,
         });
     }
     pb.finish();
@@ -815,9 +834,12 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         model_error: ModelErrorSummary {
             top_length: config.model_error_top_length,
             success: long_outcome.success,
+            strict_success: long_strict.success,
             mean_speed: long_outcome.mean_speed_total,
             outcome: long_outcome,
+            criterion: me_criterion,
             recovery: Tally::of(&long_rec),
+            recovery_strict: strict(&long_rec)?,
             sweep: top_sweep,
         },
         plain_mpc: plain,

@@ -182,17 +182,89 @@ impl Criterion {
             min_airborne_steps: n / 2,
         }
     }
+
+    /// The criterion of the model-error experiment (§VII-C, Fig. 5) for `gait`: that of
+    /// [`Criterion::for_gait`] with the speed band widened to 50% of the cycle's speed. The
+    /// altered body's own optimum under the same task cost is a slower gait (0.55 m/s for the
+    /// 80 cm top segment on defaults, docs/hopper-ihmpc.md), so the experiment asks that the
+    /// hopper keeps hopping forward, not that it keeps the nominal speed.
+    pub fn for_model_error(gait: &GaitStage) -> Self {
+        let c = Criterion::for_gait(gait);
+        Criterion {
+            speed_tolerance: 0.5 * c.speed.abs(),
+            ..c
+        }
+    }
+
+    /// Why `outcome` fails this criterion, or [`HOPPING`] if it holds, from the window
+    /// statistics the outcome carries.
+    pub fn reason(&self, outcome: &Outcome) -> String {
+        let w = outcome.window_steps;
+        let lo = outcome.com_height_window[0];
+        let airborne = outcome.airborne_steps_window;
+        if let Some(t) = outcome.diverged_at {
+            format!("the simulation diverged at step {t} (non-finite state or speed above {DIVERGED_SPEED})")
+        } else if outcome.steps < self.window_steps {
+            format!(
+                "the run is shorter than the judged window ({} < {} steps)",
+                outcome.steps, self.window_steps
+            )
+        } else if (outcome.mean_speed - self.speed).abs() > self.speed_tolerance {
+            format!(
+                "mean speed {:.3} m/s over the last {w} steps, outside {:.3} +- {:.3}",
+                outcome.mean_speed, self.speed, self.speed_tolerance
+            )
+        } else if lo.is_nan() || lo < self.min_com_height {
+            format!(
+                "centre of mass down to {lo:.3} m over the last {w} steps (below {:.2})",
+                self.min_com_height
+            )
+        } else if airborne < self.min_airborne_steps {
+            format!(
+                "airborne in {airborne} of the last {w} steps (fewer than {})",
+                self.min_airborne_steps
+            )
+        } else {
+            HOPPING.into()
+        }
+    }
+
+    /// `outcome` judged again by this criterion. Its window statistics are reused, so the
+    /// window must be the one it was judged over; otherwise an error names `window_steps`.
+    pub fn rejudge(&self, outcome: &Outcome) -> Result<Outcome> {
+        if outcome.window_steps != self.window_steps.min(outcome.steps) {
+            return Err(Error::invalid(
+                "window_steps",
+                format!(
+                    "the outcome was judged over {} steps, this criterion's window is {}",
+                    outcome.window_steps, self.window_steps
+                ),
+            ));
+        }
+        let reason = self.reason(outcome);
+        Ok(Outcome {
+            success: reason == HOPPING,
+            reason,
+            ..outcome.clone()
+        })
+    }
 }
+
+/// The [`Outcome::reason`] of a run that meets its [`Criterion`].
+pub const HOPPING: &str = "hopping";
 
 /// How one closed-loop run went.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Outcome {
     /// Whether the [`Criterion`] holds.
     pub success: bool,
-    /// Why it failed, or `"hopping"`.
+    /// Why it failed, or [`HOPPING`].
     pub reason: String,
     /// Control steps simulated.
     pub steps: usize,
+    /// Steps of the judged window (the criterion's, or the whole run if shorter).
+    #[serde(default)]
+    pub window_steps: usize,
     /// Mean horizontal centre-of-mass speed over the judged window (m/s).
     pub mean_speed: f64,
     /// Mean horizontal centre-of-mass speed over the whole run (m/s).
@@ -278,31 +350,6 @@ pub fn judge(
         .iter()
         .map(|x| value.delta(value.nearest(x, &weights), x).norm())
         .fold(0.0, f64::max);
-    let reason = if let Some(t) = run.diverged_at {
-        format!("the simulation diverged at step {t} (non-finite state or speed above {DIVERGED_SPEED})")
-    } else if steps < criterion.window_steps {
-        format!(
-            "the run is shorter than the judged window ({steps} < {} steps)",
-            criterion.window_steps
-        )
-    } else if (mean_speed - criterion.speed).abs() > criterion.speed_tolerance {
-        format!(
-            "mean speed {mean_speed:.3} m/s over the last {w} steps, outside {:.3} +- {:.3}",
-            criterion.speed, criterion.speed_tolerance
-        )
-    } else if lo < criterion.min_com_height {
-        format!(
-            "centre of mass down to {lo:.3} m over the last {w} steps (below {:.2})",
-            criterion.min_com_height
-        )
-    } else if airborne < criterion.min_airborne_steps {
-        format!(
-            "airborne in {airborne} of the last {w} steps (fewer than {})",
-            criterion.min_airborne_steps
-        )
-    } else {
-        "hopping".into()
-    };
     let mean = |v: &[f64]| {
         if v.is_empty() {
             f64::NAN
@@ -310,10 +357,11 @@ pub fn judge(
             v.iter().sum::<f64>() / v.len() as f64
         }
     };
-    Outcome {
-        success: reason == "hopping",
-        reason,
+    let mut outcome = Outcome {
+        success: false,
+        reason: String::new(),
         steps,
+        window_steps: w,
         mean_speed,
         mean_speed_total: speed(&run.states[0], &run.states[end], end),
         com_height_window: [lo, hi],
@@ -328,7 +376,10 @@ pub fn judge(
         max_iterations: run.iterations.iter().copied().max().unwrap_or(0),
         failed_plans: run.failed_plans,
         diverged_at: run.diverged_at,
-    }
+    };
+    outcome.reason = criterion.reason(&outcome);
+    outcome.success = outcome.reason == HOPPING;
+    outcome
 }
 
 /// The three families of perturbed starts of [`recovery_starts`].

@@ -44,7 +44,9 @@ pub struct HopperConfig {
     /// Gravitational acceleration (m/s^2), acting along `-z`.
     #[serde(default = "default_gravity")]
     pub gravity: f64,
-    /// Coulomb friction coefficient `mu` between every capsule and the ground.
+    /// Coulomb friction coefficient `mu` between every capsule and the ground (the paper gives
+    /// none; default 1). It selects the gait family the default ring converges to
+    /// (docs/hopper-ihmpc.md, "Friction and the gait family").
     #[serde(default = "default_friction")]
     pub friction: f64,
     /// Contact smoothing `sigma` (m/s): standard deviation of the Gaussian noise on the
