@@ -16,25 +16,13 @@
 use anyhow::Context;
 use ihmpc::experiments::hopper::GaitConfig;
 use ihmpc::experiments::hopper_pipeline::{self as hp, PipelineConfig};
-use ihmpc::experiments::hopper_trials::{self as ht, Controller, Criterion, Offline, Outcome};
+use ihmpc::experiments::hopper_trials::{self as ht, Controller, Criterion, Outcome};
 use ihmpc::model::Vector;
 use ihmpc::systems::hopper::{Hopper, NX};
 
-/// The comma-separated list in environment variable `name`, or `default` without it.
-fn env_list<T>(name: &str, default: Vec<T>) -> anyhow::Result<Vec<T>>
-where
-    T: std::str::FromStr,
-    T::Err: std::error::Error + Send + Sync + 'static,
-{
-    match std::env::var(name) {
-        Ok(s) => s
-            .split(',')
-            .map(|x| x.trim().parse::<T>())
-            .collect::<Result<_, _>>()
-            .context(name.to_string()),
-        Err(_) => Ok(default),
-    }
-}
+#[path = "support/env.rs"]
+mod env;
+use env::env_list;
 
 fn main() -> anyhow::Result<()> {
     let frictions: Vec<f64> = env_list("FRICTIONS", vec![0.5, 0.6, 0.65, 0.7, 0.8, 0.9, 1.0])?;
@@ -79,12 +67,7 @@ fn main() -> anyhow::Result<()> {
                 .map(|x| gait.hopper.clearance(x))
                 .fold(0.0, f64::max)
         );
-        let off = Offline {
-            gait: &gait,
-            value: &fit.value,
-            restart_every_step: defaults.restart_every_step,
-            torque_limit: defaults.torque_limit,
-        };
+        let off = defaults.offline(&gait, &fit.value);
         let strict = Criterion::for_gait(&gait);
         let hops = Criterion::for_model_error(&gait);
         let starts: Vec<Vector<NX>> =

@@ -22,21 +22,9 @@ use ihmpc::experiments::hopper_trials::{self as ht, Controller, Criterion};
 use ihmpc::systems::hopper::{Hopper, HopperCost};
 use rayon::prelude::*;
 
-/// The comma-separated list in environment variable `name`, or `default` without it.
-fn env_list<T>(name: &str, default: Vec<T>) -> anyhow::Result<Vec<T>>
-where
-    T: std::str::FromStr,
-    T::Err: std::error::Error + Send + Sync + 'static,
-{
-    match std::env::var(name) {
-        Ok(s) => s
-            .split(',')
-            .map(|x| x.trim().parse::<T>())
-            .collect::<Result<_, _>>()
-            .context(name.to_string()),
-        Err(_) => Ok(default),
-    }
-}
+#[path = "support/env.rs"]
+mod env;
+use env::env_list;
 
 fn main() -> anyhow::Result<()> {
     let gait_config: GaitConfig = match std::env::var("GAIT") {

@@ -26,7 +26,7 @@ use super::hopper_trials::{
 use crate::error::{Error, Result};
 use crate::model::Vector;
 use crate::systems::hopper::{Hopper, NU, NX, Trajectory};
-use crate::value::FitReport;
+use crate::value::{FitReport, ValueModel};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -122,6 +122,16 @@ impl Default for PipelineConfig {
 }
 
 impl PipelineConfig {
+    /// The closed-loop settings of these experiments ([`Offline`]) around `gait` and `value`.
+    pub fn offline<'a>(&self, gait: &'a GaitStage, value: &'a ValueModel<NX, NU>) -> Offline<'a> {
+        Offline {
+            gait,
+            value,
+            restart_every_step: self.restart_every_step,
+            torque_limit: self.torque_limit,
+        }
+    }
+
     /// Check every setting; the error names the field.
     pub fn validate(&self) -> Result<()> {
         self.gait.validate()?;
@@ -463,12 +473,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     seconds.insert("cycle".into(), gait.seconds);
     seconds.insert("value".into(), fit.backward_seconds + fit.least_squares_seconds);
     let h = gait.hopper.time_step();
-    let off = Offline {
-        gait: &gait,
-        value: &fit.value,
-        restart_every_step: config.restart_every_step,
-        torque_limit: config.torque_limit,
-    };
+    let off = config.offline(&gait, &fit.value);
     let criterion = Criterion::for_gait(&gait);
     let ihmpc = Controller::Ihmpc;
 
