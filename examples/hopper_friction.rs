@@ -1,7 +1,6 @@
 //! The friction coefficient decides the gait family, and with it how much model error IHMPC
 //! tolerates (docs/hopper-ihmpc.md, "Friction and the gait family"). For each coefficient: the
-//! 1 m/s gait
-//! optimised on that plant, IHMPC (the pipeline's planner, horizon 10) from `N` recovery
+//! 1 m/s gait optimised on that plant, IHMPC (the pipeline's planner, horizon 10) from `N` recovery
 //! starts on the nominal plant and on plants with longer top segments, each run 10 s, and the
 //! 30 s run from the cycle on the longest; judged by the recovery criterion ("strict", the
 //! cycle's speed +- 20%) and by the model-error one ("hops", +- 50%).
@@ -16,7 +15,7 @@
 use anyhow::Context;
 use ihmpc::experiments::hopper::GaitConfig;
 use ihmpc::experiments::hopper_pipeline::{self as hp, PipelineConfig};
-use ihmpc::experiments::hopper_trials::{self as ht, Controller, Criterion, Outcome};
+use ihmpc::experiments::hopper_trials::{self as ht, Controller, Criterion, RecoveryStart, Tally};
 use ihmpc::model::Vector;
 use ihmpc::systems::hopper::{Hopper, NX};
 
@@ -72,16 +71,9 @@ fn main() -> anyhow::Result<()> {
         let hops = Criterion::for_model_error(&gait);
         let starts: Vec<Vector<NX>> =
             ht::recovery_starts(&gait.hopper, &gait.cycle.states, &defaults.starts, n, seed)?
-                .into_iter()
-                .map(|s| Vector::<NX>::from(s.state))
+                .iter()
+                .map(RecoveryStart::vector)
                 .collect();
-        let count = |outcomes: &[Outcome], c: &Criterion| -> anyhow::Result<usize> {
-            let mut k = 0;
-            for o in outcomes {
-                k += c.rejudge(o)?.success as usize;
-            }
-            Ok(k)
-        };
         for (i, &top) in tops.iter().enumerate() {
             let mut plant_config = gait.hopper.config().clone();
             plant_config.top_length = Some(top);
@@ -99,8 +91,8 @@ fn main() -> anyhow::Result<()> {
             )?;
             let mut line = format!(
                 "  top {top} m: {}/{n} strict, {}/{n} hop",
-                count(&outcomes, &strict)?,
-                count(&outcomes, &hops)?
+                Tally::rejudged(&outcomes, &strict)?.successes,
+                Tally::of(&outcomes).successes
             );
             if i + 1 == tops.len() {
                 let steps = (defaults.model_error_seconds / plant.time_step()).round() as usize;

@@ -499,10 +499,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         config.recovery_trials,
         config.seed,
     )?;
-    let start_states: Vec<Vector<NX>> = starts
-        .iter()
-        .map(|s| Vector::<NX>::from_column_slice(&s.state))
-        .collect();
+    let start_states: Vec<Vector<NX>> = starts.iter().map(RecoveryStart::vector).collect();
     let rec_steps = steps_of(config.recovery_seconds, h);
     let pb = bar(starts.len(), "recovery (IHMPC)");
     let rec = off.trials(
@@ -599,13 +596,6 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     };
     let long = plant_with_top(config.model_error_top_length)?;
     let me_criterion = Criterion::for_model_error(&gait);
-    let strict = |outcomes: &[Outcome]| -> Result<Tally> {
-        let judged = outcomes
-            .iter()
-            .map(|o| criterion.rejudge(o))
-            .collect::<Result<Vec<_>>>()?;
-        Ok(Tally::of(&judged))
-    };
     let k = config.model_error_trials.min(start_states.len());
     let pb = bar(
         1 + k * (1 + config.model_error_sweep.len()),
@@ -642,7 +632,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         top_sweep.push(ModelErrorRow {
             top_length: length,
             recovery: Tally::of(&outcomes),
-            recovery_strict: strict(&outcomes)?,
+            recovery_strict: Tally::rejudged(&outcomes, &criterion)?,
         });
     }
     pb.finish();
@@ -844,7 +834,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             outcome: long_outcome,
             criterion: me_criterion,
             recovery: Tally::of(&long_rec),
-            recovery_strict: strict(&long_rec)?,
+            recovery_strict: Tally::rejudged(&long_rec, &criterion)?,
             sweep: top_sweep,
         },
         plain_mpc: plain,

@@ -459,6 +459,13 @@ pub struct RecoveryStart {
     pub state: [f64; NX],
 }
 
+impl RecoveryStart {
+    /// The state as a vector.
+    pub fn vector(&self) -> Vector<NX> {
+        Vector::<NX>::from(self.state)
+    }
+}
+
 /// `n` starts drawn from `dist`, trial `i` of family `i mod 3` (perturbed, lying, upside down)
 /// and drawn from its own generator seeded with `(seed, i)`, so a trial does not depend on
 /// `n`.
@@ -739,6 +746,16 @@ pub struct Tally {
 }
 
 impl Tally {
+    /// Count the successes among `outcomes` judged again by `criterion`
+    /// ([`Criterion::rejudge`]; an error if they were judged over another window).
+    pub fn rejudged(outcomes: &[Outcome], criterion: &Criterion) -> Result<Self> {
+        let judged = outcomes
+            .iter()
+            .map(|o| criterion.rejudge(o))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Tally::of(&judged))
+    }
+
     /// Count the successes among `outcomes`.
     pub fn of<'a>(outcomes: impl IntoIterator<Item = &'a Outcome>) -> Self {
         let (mut trials, mut successes) = (0, 0);
@@ -772,7 +789,7 @@ mod tests {
         assert_eq!(a[..], b[..9]);
         assert_ne!(a, recovery_starts(&h, &cycle, &d, 9, 6).unwrap());
         for s in &a {
-            let x = Vector::<NX>::from_column_slice(&s.state);
+            let x = s.vector();
             let c = h.clearance(&x);
             match s.kind {
                 StartKind::Perturbed => assert!((x[2]).abs() <= d.angle_noise + 1e-12),

@@ -376,7 +376,7 @@ impl HopperLive {
                     self.options.seed,
                 )?;
                 self.draws += 1;
-                Vector::<NX>::from_column_slice(&s.state)
+                s.vector()
             }
         };
         self.x = x;
