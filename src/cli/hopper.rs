@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
 use ihmpc::model::{Dynamics, Vector};
-use ihmpc::systems::hopper::{self as hop, Hopper, HopperConfig, NU, NX, Trajectory};
+use ihmpc::systems::hopper::{self as hop, Hopper, HopperConfig, NU, NX, TorqueLimit, Trajectory};
 use serde_json::json;
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
@@ -155,26 +155,23 @@ struct TaskArgs {
     /// calibrated so that the optimal gait hops at it.
     #[arg(long)]
     gait_speed: Option<f64>,
-    /// Bound both hinge torques of every plan to +-T N m (an actuator's limit; the paper has
-    /// none).
-    #[arg(long)]
-    torque_limit: Option<f64>,
+    /// Limit both hinge torques to +-T N m, in the planners' model (their box QP) and in the
+    /// plant; `unlimited` for the paper's unbounded torques (default: 200).
+    #[arg(long, value_parser = parse_torque_limit)]
+    torque_limit: Option<TorqueLimit>,
+}
+
+fn parse_torque_limit(text: &str) -> std::result::Result<TorqueLimit, String> {
+    TorqueLimit::parse(text).map_err(|e| e.to_string())
 }
 
 impl TaskArgs {
-    /// Refuse a bad `--torque-limit` before the offline stages run.
-    fn check(&self) -> Result<()> {
-        if let Some(t) = self.torque_limit
-            && !(t.is_finite() && t > 0.0)
-        {
-            bail!("--torque-limit must be positive and finite, got {t}");
-        }
-        Ok(())
-    }
-
     /// `--target-speed` fixes the cost's target (no calibration); `--gait-speed` sets the speed
     /// the calibration aims at.
     fn apply(&self, gait: &mut ihmpc::experiments::hopper::GaitConfig) {
+        if let Some(t) = self.torque_limit {
+            gait.hopper.torque_limit = t;
+        }
         if let Some(v) = self.target_speed {
             gait.target_speed = v;
             gait.gait_speed = None;
@@ -311,7 +308,10 @@ fn model_json(h: &Hopper) -> serde_json::Value {
         "time_step_s": cfg.time_step,
         "substeps": cfg.substeps,
         "gravity_m_per_s2": cfg.gravity,
-        "integrator": "semi-implicit Euler: v+ = v + h M^-1 (S u - C - G) + M^-1 J^T s, q+ = q + h v+",
+        "integrator": cfg.integrator,
+        "integrator_meaning": cfg.integrator.describe(),
+        "torque_limit_n_m": cfg.torque_limit,
+        "penetration_tolerance_m": hop::PENETRATION_TOLERANCE,
         "state_layout": hop::STATE_LAYOUT,
         "control_layout": hop::CONTROL_LAYOUT,
         "reference_point": "the centre of the foot's lower end sphere; angles: rotation about +y, \
@@ -369,6 +369,8 @@ fn step(a: &StepArgs) -> Result<()> {
             Ok((parse_vec::<NX>(&v, "state")?, parse_vec::<NU>(&v, "control")?))
         })();
         let (x, u) = parsed.with_context(|| format!("stdin line {lineno}"))?;
+        h.check_state(&x, "state")
+            .with_context(|| format!("stdin line {lineno}"))?;
         let next = h.step(&x, &u);
         if !next.iter().all(|v| v.is_finite()) {
             bail!("stdin line {lineno}: the step produced a non-finite state");
@@ -529,9 +531,6 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
         config.horizon = h;
     }
     a.task.apply(&mut config.gait);
-    if a.task.torque_limit.is_some() {
-        config.torque_limit = a.task.torque_limit;
-    }
     config.figures &= !a.no_figures;
     config.restart_every_step &= !a.no_restarts;
     config.progress &= !a.quiet;
@@ -581,11 +580,15 @@ fn run_one(a: &RunArgs) -> Result<()> {
     if a.gif_stride == 0 {
         bail!("--gif-stride must be at least 1");
     }
-    let plant = match &a.plant_config {
-        Some(p) => Hopper::new(HopperConfig::from_file(p)?).context("--plant-config")?,
-        None => Hopper::paper(),
+    let mut plant_config = match &a.plant_config {
+        Some(p) => HopperConfig::from_file(p).context("--plant-config")?,
+        None => HopperConfig::default(),
     };
-    a.task.check()?;
+    if let Some(t) = a.task.torque_limit {
+        plant_config.torque_limit = t;
+    }
+    let plant = Hopper::new(plant_config).context("--plant-config")?;
+    plant.check_state(&start, "state").with_context(|| a.init.display().to_string())?;
     let mut gait_config = ihmpc::experiments::hopper::GaitConfig::default();
     a.task.apply(&mut gait_config);
     let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
@@ -604,7 +607,6 @@ fn run_one(a: &RunArgs) -> Result<()> {
         gait: &gait,
         value: &fit.value,
         restart_every_step: !a.no_restarts,
-        torque_limit: a.task.torque_limit,
     };
     let steps = ((a.seconds / plant.time_step()).round() as usize).max(1);
     let criterion = Criterion::for_gait(&gait);
@@ -621,7 +623,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
         "controller": format!("{:?}", a.controller).to_lowercase(),
         "horizon": a.horizon,
         "restart_every_step": !a.no_restarts,
-        "torque_limit": a.task.torque_limit,
+        "torque_limit": plant.config().torque_limit,
         "target_speed": gait.cost.target_speed,
         "gait_speed": gait_config.gait_speed,
         "seconds": a.seconds,
@@ -656,7 +658,6 @@ fn live(a: &LiveArgs) -> Result<()> {
                 .ok_or_else(|| anyhow!("--exit-after must be a positive number of seconds, got {t}"))?,
         ),
     };
-    a.task.check()?;
     let plant_config = match &a.plant_config {
         Some(p) => Some(HopperConfig::from_file(p).context("--plant-config")?),
         None => None,
@@ -671,7 +672,6 @@ fn live(a: &LiveArgs) -> Result<()> {
     let options = LiveOptions {
         horizon: a.horizon,
         restart_every_step: !a.no_restarts,
-        torque_limit: a.task.torque_limit,
         seed: a.seed,
     };
     let mut session = HopperLive::new(gait, &fit, options)?;

@@ -25,7 +25,8 @@ pub const HORIZONTAL: usize = 0;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GaitConfig {
-    /// The plant (the paper's hopper by default).
+    /// The model of the cycle and of the planners: the paper's hopper in one 20 ms step of the
+    /// default physics by default ([`HopperConfig::planner`]).
     pub hopper: HopperConfig,
     /// Number of control steps `N` of the cycle (paper: 40 steps of 20 ms).
     pub steps: usize,
@@ -86,7 +87,7 @@ pub struct GaitConfig {
 impl Default for GaitConfig {
     fn default() -> Self {
         GaitConfig {
-            hopper: HopperConfig::default(),
+            hopper: HopperConfig::planner(),
             steps: 40,
             speed: 1.0,
             target_speed: 1.0,
@@ -508,6 +509,11 @@ pub fn cycle_options(config: &GaitConfig) -> CycleOptions<NX, NU> {
         closure: Closure::Fixed,
         inverse_dynamics: InverseDynamicsOptions {
             weights: config.residual_weights(),
+            bounds: config
+                .hopper
+                .torque_limit
+                .value()
+                .map(|t| (Vector::<NU>::repeat(-t), Vector::<NU>::repeat(t))),
             second_order: config.exact_derivatives,
             ..Default::default()
         },

@@ -25,7 +25,7 @@ use super::hopper_trials::{
 };
 use crate::error::{Error, Result};
 use crate::model::Vector;
-use crate::systems::hopper::{Hopper, NU, NX, Trajectory};
+use crate::systems::hopper::{Hopper, HopperConfig, Integrator, NU, NX, Trajectory};
 use crate::value::{FitReport, ValueModel};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -45,9 +45,12 @@ pub struct PipelineConfig {
     /// guesses (`IhmpcOptions::restart_every_step`); `false` is the paper's shift-only warm
     /// start.
     pub restart_every_step: bool,
-    /// Bound (N m) on both hinge torques of every plan ([`Offline::torque_limit`]); `None` (the
-    /// paper): unbounded.
-    pub torque_limit: Option<f64>,
+    /// The plant's time stepping (its body, contact and torque limit are the planner's model,
+    /// `gait.hopper`).
+    pub plant: PlantSettings,
+    /// Run the recovery starts and the steady run again on a plant with twice the substeps
+    /// (half the physics step), the planner unchanged ([`ConvergenceSummary`]).
+    pub convergence: bool,
     /// Length of the steady-hopping run (s).
     pub steady_seconds: f64,
     /// Number of recovery starts.
@@ -97,7 +100,8 @@ impl Default for PipelineConfig {
             gait: GaitConfig::default(),
             horizon: 10,
             restart_every_step: true,
-            torque_limit: None,
+            plant: PlantSettings::default(),
+            convergence: true,
             steady_seconds: 30.0,
             recovery_trials: 200,
             recovery_horizons: vec![],
@@ -128,7 +132,6 @@ impl PipelineConfig {
             gait,
             value,
             restart_every_step: self.restart_every_step,
-            torque_limit: self.torque_limit,
         }
     }
 
@@ -144,14 +147,7 @@ impl PipelineConfig {
                 format!("must be between 1 and {max}, got {}", self.horizon),
             ));
         }
-        if let Some(t) = self.torque_limit
-            && !(t.is_finite() && t > 0.0)
-        {
-            return Err(Error::invalid(
-                "torque_limit",
-                format!("must be positive and finite, got {t}"),
-            ));
-        }
+        self.plant.validate()?;
         for (name, v) in [
             ("steady_seconds", self.steady_seconds),
             ("recovery_seconds", self.recovery_seconds),
@@ -197,6 +193,139 @@ impl PipelineConfig {
         }
         Ok(())
     }
+}
+
+/// The time stepping of the plant of the closed-loop experiments; the body, contact and torque
+/// limit are those of the planner's model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantSettings {
+    /// The integrator.
+    pub integrator: Integrator,
+    /// Substeps per control step.
+    pub substeps: usize,
+}
+
+impl Default for PlantSettings {
+    /// The default model's time stepping ([`HopperConfig::default`]: the conserving integrator
+    /// in 2 ms substeps).
+    fn default() -> Self {
+        let c = HopperConfig::default();
+        PlantSettings {
+            integrator: c.integrator,
+            substeps: c.substeps,
+        }
+    }
+}
+
+impl PlantSettings {
+    /// Check the substeps (the error names `plant.substeps`).
+    pub fn validate(&self) -> Result<()> {
+        HopperConfig {
+            substeps: self.substeps,
+            ..HopperConfig::default()
+        }
+        .validate()
+        .map_err(|e| match e {
+            Error::InvalidInput { field, reason } => Error::invalid(format!("plant.{field}"), reason),
+            other => other,
+        })
+    }
+
+    /// The plant: `model` with this time stepping.
+    pub fn plant(&self, model: &HopperConfig) -> Result<Hopper> {
+        Hopper::new(HopperConfig {
+            integrator: self.integrator,
+            substeps: self.substeps,
+            ..model.clone()
+        })
+    }
+}
+
+/// How a model steps, in the summary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Stepping {
+    /// The integrator.
+    pub integrator: Integrator,
+    /// Substeps per control step.
+    pub substeps: usize,
+    /// Physics step (s).
+    pub substep_seconds: f64,
+    /// Hinge torque limit (N m; `null`: unlimited).
+    pub torque_limit: Option<f64>,
+}
+
+impl Stepping {
+    fn of(h: &Hopper) -> Self {
+        let c = h.config();
+        Stepping {
+            integrator: c.integrator,
+            substeps: c.substeps,
+            substep_seconds: c.time_step / c.substeps as f64,
+            torque_limit: c.torque_limit.value(),
+        }
+    }
+}
+
+/// The physics audit of one experiment's runs on the plant.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhysicsRow {
+    /// Runs audited.
+    pub runs: usize,
+    /// Steps in flight over all runs.
+    pub flight_steps: usize,
+    /// Largest deviation from ballistic motion of a step in flight (m/s per step,
+    /// [`Outcome::max_ballistic_deviation`]).
+    pub max_ballistic_deviation: f64,
+    /// Largest energy gain not paid by the torques of a step near the ground (J,
+    /// [`Outcome::max_contact_energy_gain`]).
+    pub max_contact_energy_gain: f64,
+}
+
+impl PhysicsRow {
+    fn of<'a>(outcomes: impl IntoIterator<Item = &'a Outcome>) -> Self {
+        let mut r = PhysicsRow::default();
+        for o in outcomes {
+            r.runs += 1;
+            r.flight_steps += o.flight_steps;
+            r.max_ballistic_deviation = r.max_ballistic_deviation.max(o.max_ballistic_deviation);
+            r.max_contact_energy_gain = r.max_contact_energy_gain.max(o.max_contact_energy_gain);
+        }
+        r
+    }
+}
+
+/// What the plant's physics was and what it did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PhysicsSummary {
+    /// The plant of the closed-loop experiments.
+    pub plant: Stepping,
+    /// The planners' model (the model of the limit cycle and the value fit).
+    pub planner: Stepping,
+    /// Largest deviation from ballistic motion over every experiment (m/s per step).
+    pub max_ballistic_deviation: f64,
+    /// Largest energy gain near the ground not paid by the torques, over every experiment (J).
+    pub max_contact_energy_gain: f64,
+    /// Per experiment.
+    pub experiments: BTreeMap<String, PhysicsRow>,
+}
+
+/// The results again with the plant's physics step halved (twice the substeps), the planner
+/// and the starts unchanged.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConvergenceSummary {
+    /// Substeps of the finer plant.
+    pub substeps: usize,
+    /// Recovery from the same starts.
+    pub recovery: Tally,
+    /// Its success rate minus the main one (percentage points).
+    pub recovery_change_points: f64,
+    /// Mean speed of the steady run from the cycle (m/s).
+    pub steady_mean_speed: f64,
+    /// Its relative change from the main steady run.
+    pub steady_speed_relative_change: f64,
+    /// The audit of those runs.
+    pub physics: PhysicsRow,
 }
 
 /// The limit cycle's numbers in the summary.
@@ -398,6 +527,10 @@ pub struct Summary {
     pub model_error: ModelErrorSummary,
     /// Plain MPC.
     pub plain_mpc: PlainMpcSummary,
+    /// The plant's physics and its audit.
+    pub physics: PhysicsSummary,
+    /// The same experiments with the physics step halved (`null` when not run).
+    pub convergence: Option<ConvergenceSummary>,
     /// Wall-clock seconds of every stage.
     pub seconds: BTreeMap<String, f64>,
     /// The settings.
@@ -476,11 +609,12 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     let off = config.offline(&gait, &fit.value);
     let criterion = Criterion::for_gait(&gait);
     let ihmpc = Controller::Ihmpc;
+    let plant = config.plant.plant(gait.hopper.config())?;
 
     // Steady hopping, on this thread alone (its planning times are the benchmark).
     let t = Instant::now();
     let (steady_run, steady) = off.trial(
-        &gait.hopper,
+        &plant,
         ihmpc,
         config.horizon,
         &gait.cycle.states[0],
@@ -503,7 +637,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     let rec_steps = steps_of(config.recovery_seconds, h);
     let pb = bar(starts.len(), "recovery (IHMPC)");
     let rec = off.trials(
-        &gait.hopper,
+        &plant,
         ihmpc,
         config.horizon,
         &start_states,
@@ -520,7 +654,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         let t = Instant::now();
         let pb = bar(starts.len(), &format!("recovery (IHMPC, horizon {hz})"));
         let o = off.trials(
-            &gait.hopper,
+            &plant,
             ihmpc,
             hz,
             &start_states,
@@ -575,7 +709,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     let push_starts = vec![gait.cycle.states[0]; config.push_trials];
     let pb = bar(config.push_trials, "pushes (IHMPC)");
     let pushed = off.trials(
-        &gait.hopper,
+        &plant,
         ihmpc,
         config.horizon,
         &push_starts,
@@ -590,7 +724,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     // Model error.
     let t = Instant::now();
     let plant_with_top = |length: f64| -> Result<Hopper> {
-        let mut cfg = gait.hopper.config().clone();
+        let mut cfg = plant.config().clone();
         cfg.top_length = Some(length);
         Hopper::new(cfg)
     };
@@ -627,8 +761,10 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     };
     let long_rec = recover_on(&long)?;
     let mut top_sweep = Vec::with_capacity(config.model_error_sweep.len());
+    let mut sweep_outcomes = Vec::new();
     for &length in &config.model_error_sweep {
         let outcomes = recover_on(&plant_with_top(length)?)?;
+        sweep_outcomes.extend(outcomes.iter().cloned());
         top_sweep.push(ModelErrorRow {
             top_length: length,
             recovery: Tally::of(&outcomes),
@@ -652,9 +788,10 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     if !horizons.contains(&config.horizon) {
         horizons.insert(0, config.horizon);
     }
+    let mut mpc_outcomes = Vec::new();
     for &hz in &horizons {
         let (_, from_cycle) = off.trial(
-            &gait.hopper,
+            &plant,
             Controller::Mpc,
             hz,
             &gait.cycle.states[0],
@@ -664,7 +801,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         )?;
         pb.inc(1);
         let r = off.trials(
-            &gait.hopper,
+            &plant,
             Controller::Mpc,
             hz,
             comparison,
@@ -673,6 +810,8 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             &criterion,
             &|| pb.inc(1),
         )?;
+        mpc_outcomes.push(from_cycle.clone());
+        mpc_outcomes.extend(r.iter().cloned());
         sweep.push(PlainMpcRow {
             horizon: hz,
             plan_seconds_median: from_cycle.median_plan_seconds,
@@ -690,10 +829,9 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         gait: &gait,
         value: &bi_value,
         restart_every_step: config.restart_every_step,
-        torque_limit: config.torque_limit,
     };
     let bi = Tally::of(&bi_off.trials(
-        &gait.hopper,
+        &plant,
         ihmpc,
         config.horizon,
         comparison,
@@ -721,6 +859,73 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         sweep,
     };
 
+    // The physics step halved.
+    let convergence = if config.convergence {
+        let t = Instant::now();
+        let fine = PlantSettings {
+            substeps: 2 * config.plant.substeps,
+            ..config.plant.clone()
+        }
+        .plant(gait.hopper.config())?;
+        let pb = bar(starts.len() + 1, "recovery, half the physics step");
+        let (_, fine_steady) = off.trial(
+            &fine,
+            ihmpc,
+            config.horizon,
+            &gait.cycle.states[0],
+            steps_of(config.steady_seconds, h),
+            &[],
+            &criterion,
+        )?;
+        pb.inc(1);
+        let fine_rec = off.trials(
+            &fine,
+            ihmpc,
+            config.horizon,
+            &start_states,
+            &[],
+            rec_steps,
+            &criterion,
+            &|| pb.inc(1),
+        )?;
+        pb.finish();
+        seconds.insert("convergence".into(), t.elapsed().as_secs_f64());
+        let tally = Tally::of(&fine_rec);
+        Some(ConvergenceSummary {
+            substeps: fine.config().substeps,
+            recovery_change_points: 100.0 * (tally.success_rate - recovery.success_rate),
+            recovery: tally,
+            steady_mean_speed: fine_steady.mean_speed_total,
+            steady_speed_relative_change: (fine_steady.mean_speed_total - steady.mean_speed_total)
+                / steady.mean_speed_total.abs().max(1e-12),
+            physics: PhysicsRow::of(fine_rec.iter().chain([&fine_steady])),
+        })
+    } else {
+        None
+    };
+    let mut experiments = BTreeMap::new();
+    experiments.insert("steady".to_string(), PhysicsRow::of([&steady]));
+    experiments.insert("recovery".to_string(), PhysicsRow::of(&rec));
+    experiments.insert("pushes".to_string(), PhysicsRow::of(&pushed));
+    experiments.insert(
+        "model_error".to_string(),
+        PhysicsRow::of(long_rec.iter().chain(&sweep_outcomes).chain([&long_outcome])),
+    );
+    experiments.insert("plain_mpc".to_string(), PhysicsRow::of(&mpc_outcomes));
+    let physics = PhysicsSummary {
+        plant: Stepping::of(&plant),
+        planner: Stepping::of(&gait.hopper),
+        max_ballistic_deviation: experiments
+            .values()
+            .map(|r| r.max_ballistic_deviation)
+            .fold(0.0, f64::max),
+        max_contact_energy_gain: experiments
+            .values()
+            .map(|r| r.max_contact_energy_gain)
+            .fold(0.0, f64::max),
+        experiments,
+    };
+
     // Figures and trajectories of the drawn runs, written in parallel.
     let t = Instant::now();
     let mut cycle_states = gait.cycle.states.clone();
@@ -732,7 +937,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         .position(|(s, o)| s.kind == StartKind::UpsideDown && o.success)
         .unwrap_or(0);
     let (rec_run, rec_outcome) = off.trial(
-        &gait.hopper,
+        &plant,
         ihmpc,
         config.horizon,
         &start_states[pick],
@@ -741,7 +946,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         &criterion,
     )?;
     let (mpc_run, mpc_outcome) = off.trial(
-        &gait.hopper,
+        &plant,
         Controller::Mpc,
         config.horizon,
         &gait.cycle.states[0],
@@ -753,14 +958,14 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         ("cycle", &gait.hopper, &cycle_states, None, None),
         (
             "steady",
-            &gait.hopper,
+            &plant,
             &steady_run.states,
             Some(&steady_run.controls),
             Some(&steady),
         ),
         (
             "recovery",
-            &gait.hopper,
+            &plant,
             &rec_run.states,
             Some(&rec_run.controls),
             Some(&rec_outcome),
@@ -774,7 +979,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         ),
         (
             "plain_mpc",
-            &gait.hopper,
+            &plant,
             &mpc_run.states,
             Some(&mpc_run.controls),
             Some(&mpc_outcome),
@@ -838,6 +1043,8 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             sweep: top_sweep,
         },
         plain_mpc: plain,
+        physics,
+        convergence,
         seconds,
         config: config.clone(),
     };

@@ -294,6 +294,18 @@ pub struct Outcome {
     pub failed_plans: usize,
     /// Step at which the plant diverged, if it did.
     pub diverged_at: Option<usize>,
+    /// Largest deviation of the centre of mass from ballistic motion over the run's steps in
+    /// flight ([`crate::systems::hopper::StepAudit::ballistic_deviation`], m/s per step; 0 when
+    /// no step is in flight).
+    #[serde(default)]
+    pub max_ballistic_deviation: f64,
+    /// Steps in flight (every capsule above [`AIRBORNE_CLEARANCE`] before and after).
+    #[serde(default)]
+    pub flight_steps: usize,
+    /// Largest energy gain not paid by the torques over the run's steps with a capsule near
+    /// the ground ([`crate::systems::hopper::StepAudit::energy_gain`], J; 0 when there is none).
+    #[serde(default)]
+    pub max_contact_energy_gain: f64,
 }
 
 fn median(values: &[f64]) -> f64 {
@@ -357,6 +369,18 @@ pub fn judge(
             v.iter().sum::<f64>() / v.len() as f64
         }
     };
+    let (mut flight_steps, mut max_dev, mut max_gain) = (0, 0.0f64, 0.0f64);
+    for (t, u) in run.controls.iter().enumerate() {
+        if let Some(next) = run.states.get(t + 1) {
+            let a = plant.audit_step(&run.states[t], u, next, AIRBORNE_CLEARANCE);
+            if a.airborne {
+                flight_steps += 1;
+                max_dev = max_dev.max(a.ballistic_deviation);
+            } else {
+                max_gain = max_gain.max(a.energy_gain);
+            }
+        }
+    }
     let mut outcome = Outcome {
         success: false,
         reason: String::new(),
@@ -376,6 +400,9 @@ pub fn judge(
         max_iterations: run.iterations.iter().copied().max().unwrap_or(0),
         failed_plans: run.failed_plans,
         diverged_at: run.diverged_at,
+        max_ballistic_deviation: max_dev,
+        flight_steps,
+        max_contact_energy_gain: max_gain,
     };
     outcome.reason = criterion.reason(&outcome);
     outcome.success = outcome.reason == HOPPING;
@@ -527,6 +554,11 @@ pub fn recovery_start(
             for k in 5..NX {
                 x[k] += dist.velocity_std * gauss(&mut rng);
             }
+            // Turning the leg may put a capsule into the ground: lift it to touch.
+            let c = hopper.clearance(&x);
+            if c < 0.0 {
+                x[1] -= c;
+            }
         }
         StartKind::Lying | StartKind::UpsideDown => {
             let base = match kind {
@@ -556,8 +588,8 @@ pub fn recovery_start(
     })
 }
 
-/// The offline results a closed-loop experiment needs: the gait (plant, cost, cycle) and the
-/// value models around the cycle.
+/// The offline results a closed-loop experiment needs: the gait (the planner's model, cost,
+/// cycle) and the value models around the cycle.
 #[derive(Clone, Copy, Debug)]
 pub struct Offline<'a> {
     /// The limit cycle and its model.
@@ -566,13 +598,12 @@ pub struct Offline<'a> {
     pub value: &'a ValueModel<NX, NU>,
     /// [`IhmpcOptions::restart_every_step`] of the planners (the hopper's default: `true`).
     pub restart_every_step: bool,
-    /// Symmetric bound (N m) on both hinge torques of every plan, enforced by the DDP's box QP
-    /// (an actuator's limit; not in the paper, whose torques are unbounded); `None`: unbounded.
-    pub torque_limit: Option<f64>,
 }
 
 impl Offline<'_> {
-    /// A planner of kind `controller` with horizon `horizon` on the nominal model.
+    /// A planner of kind `controller` with horizon `horizon` on the nominal model; its controls
+    /// are bounded by the model's torque limit ([`crate::systems::hopper::HopperConfig::torque_limit`])
+    /// through the DDP's box QP.
     pub fn planner(
         &self,
         controller: Controller,
@@ -580,13 +611,7 @@ impl Offline<'_> {
     ) -> Result<Ihmpc<Hopper, HopperCost, NX, NU>> {
         let mut options = planner_options(controller, horizon);
         options.restart_every_step = self.restart_every_step;
-        if let Some(t) = self.torque_limit {
-            if !(t.is_finite() && t > 0.0) {
-                return Err(Error::invalid(
-                    "torque_limit",
-                    format!("must be positive and finite, got {t}"),
-                ));
-            }
+        if let Some(t) = self.gait.hopper.config().torque_limit.value() {
             options.ddp.limits = Some(ControlLimits::new(
                 Vector::<NU>::from_element(-t),
                 Vector::<NU>::from_element(t),

@@ -23,6 +23,7 @@ use super::http::{self, Request, Response};
 use crate::controller::Ihmpc;
 use crate::error::{Error, Result};
 use crate::experiments::hopper::{GaitStage, ValueStage};
+use crate::experiments::hopper_pipeline::PlantSettings;
 use crate::experiments::hopper_trials::{
     Controller, DIVERGED_SPEED, Offline, StartDistribution, StartKind, diverged, recovery_start,
 };
@@ -55,8 +56,6 @@ pub struct LiveOptions {
     pub horizon: usize,
     /// [`crate::controller::IhmpcOptions::restart_every_step`].
     pub restart_every_step: bool,
-    /// Symmetric torque bound of the plans (N m), or none (the paper).
-    pub torque_limit: Option<f64>,
     /// Seed of the random starts ([`recovery_start`]).
     pub seed: u64,
 }
@@ -66,7 +65,6 @@ impl Default for LiveOptions {
         LiveOptions {
             horizon: 10,
             restart_every_step: true,
-            torque_limit: None,
             seed: 1,
         }
     }
@@ -184,7 +182,6 @@ fn planner(
         gait,
         value,
         restart_every_step: options.restart_every_step,
-        torque_limit: options.torque_limit,
     };
     offline.planner(controller, options.horizon)
 }
@@ -216,8 +213,8 @@ pub struct HopperLive {
 }
 
 impl HopperLive {
-    /// A session on the offline results, the plant the nominal model, starting on the cycle,
-    /// running at real time under IHMPC.
+    /// A session on the offline results, the plant the nominal model on the default physics
+    /// ([`PlantSettings::default`]), starting on the cycle, running at real time under IHMPC.
     pub fn new(gait: GaitStage, fit: &ValueStage, options: LiveOptions) -> Result<Self> {
         if options.horizon == 0 {
             return Err(Error::invalid("horizon", "must be at least 1"));
@@ -227,8 +224,11 @@ impl HopperLive {
         }
         let planner = planner(&gait, &fit.value, &options, Controller::Ihmpc)?;
         let x = gait.cycle.states[0];
-        let plant = gait.hopper.clone();
-        let plant_cost = gait.cost.clone();
+        let plant = PlantSettings::default().plant(gait.hopper.config())?;
+        let plant_cost = HopperCost {
+            hopper: plant.clone(),
+            ..gait.cost.clone()
+        };
         let period = gait.cycle.states.len();
         Ok(HopperLive {
             value: fit.value.clone(),

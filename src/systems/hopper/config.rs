@@ -41,6 +41,14 @@ pub struct HopperConfig {
     /// Integration substeps per control step (each of length `h / substeps`).
     #[serde(default = "default_substeps")]
     pub substeps: usize,
+    /// The time-stepping scheme of each substep ([`Integrator`]).
+    #[serde(default)]
+    pub integrator: Integrator,
+    /// Symmetric limit (N m) on both hinge torques: a command beyond it is clamped by the
+    /// model, and planners bound their controls by it. Not in the paper, whose torques are
+    /// unbounded ([`TorqueLimit::Unlimited`], written `"unlimited"`).
+    #[serde(default)]
+    pub torque_limit: TorqueLimit,
     /// Gravitational acceleration (m/s^2), acting along `-z`.
     #[serde(default = "default_gravity")]
     pub gravity: f64,
@@ -49,8 +57,11 @@ pub struct HopperConfig {
     /// (docs/hopper-ihmpc.md, "Friction and the gait family").
     #[serde(default = "default_friction")]
     pub friction: f64,
-    /// Contact smoothing `sigma` (m/s): standard deviation of the Gaussian noise on the
-    /// velocity-level complementarity rows of the stochastic LCP (paper §VII-B: sigma = 1).
+    /// Contact smoothing `sigma` (m/s) at the control step: standard deviation of the Gaussian
+    /// noise on the velocity-level complementarity rows of the stochastic LCP (paper §VII-B:
+    /// sigma = 1). A substep of length `h` uses `sigma h / time_step`, so that the noise keeps
+    /// its size relative to the impulses of one step (`sigma / (g h)` fixed) and the contact
+    /// tends to rigid contact as the substeps shrink.
     #[serde(default = "default_sigma")]
     pub sigma: f64,
     /// Density for segments whose mass is not given (kg/m^3).
@@ -67,6 +78,136 @@ pub struct HopperConfig {
     /// Soft limits of the two hinges (not in the paper; none by default).
     #[serde(default)]
     pub joint_limits: Option<JointLimits>,
+}
+
+/// The time-stepping scheme of the hopper ([`crate::systems::hopper`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Integrator {
+    /// Momentum-conserving: Hamilton's equations in centre-of-mass coordinates, fourth-order
+    /// Runge-Kutta in flight with the linear and angular momenta advanced exactly, contact
+    /// impulses at the predicted end of each substep
+    /// ([`crate::systems::hopper::conserving`]).
+    #[default]
+    Conserving,
+    /// Semi-implicit Euler in the joint coordinates of the state layout,
+    /// `v+ = v + h M^-1 (S u - C - G) + M^-1 J^T s`, `q+ = q + h v+`, with the gap linearised
+    /// over the step: the model of the paper's time (and MuJoCo's Euler). It does not conserve
+    /// momentum in flight: its error grows as `(h omega)^2`.
+    Euler,
+}
+
+impl Integrator {
+    /// One line on what the scheme is.
+    pub fn describe(&self) -> &'static str {
+        match self {
+            Integrator::Conserving => {
+                "Hamilton's equations in centre-of-mass coordinates: Runge-Kutta 4 in flight with linear and angular momentum advanced exactly; stochastic-LCP contact impulses at the predicted end of each substep"
+            }
+            Integrator::Euler => {
+                "semi-implicit Euler in joint coordinates with velocity-level (impulse) contact, gap linearised over the substep"
+            }
+        }
+    }
+}
+
+/// Substeps per control step of the default model: 2 ms physics steps under the paper's 20 ms
+/// control step, the physics step of MuJoCo's example models and of gymnasium's hopper.
+/// Planners may use fewer ([`HopperConfig::planner`]).
+pub const PLANT_SUBSTEPS: usize = 10;
+
+/// The default limit on both hinge torques (N m): the actuators of gymnasium's MuJoCo hopper
+/// (gear 200 on controls in [-1, 1]), a robot of similar size; three times the largest torque
+/// of the default hopping gait.
+pub const DEFAULT_TORQUE_LIMIT: f64 = 200.0;
+
+/// A symmetric bound on the hinge torques: a positive number of N m, or `"unlimited"`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TorqueLimit {
+    /// `|u_i| <= limit` (N m).
+    Limit(f64),
+    /// No bound (the paper).
+    Unlimited,
+}
+
+impl Default for TorqueLimit {
+    fn default() -> Self {
+        TorqueLimit::Limit(DEFAULT_TORQUE_LIMIT)
+    }
+}
+
+impl TorqueLimit {
+    /// The bound in N m, `None` when unlimited.
+    pub fn value(&self) -> Option<f64> {
+        match *self {
+            TorqueLimit::Limit(t) => Some(t),
+            TorqueLimit::Unlimited => None,
+        }
+    }
+
+    /// Parse `"unlimited"` or a positive number of N m (the form of the command line).
+    pub fn parse(text: &str) -> Result<Self> {
+        let t = text.trim();
+        if t.eq_ignore_ascii_case("unlimited") || t.eq_ignore_ascii_case("none") {
+            return Ok(TorqueLimit::Unlimited);
+        }
+        let v: f64 = t.parse().map_err(|_| {
+            Error::invalid("torque_limit", format!("must be a positive number of N m or \"unlimited\", got {t:?}"))
+        })?;
+        TorqueLimit::Limit(v).validated()
+    }
+
+    /// `self` after checking that a limit is positive and finite.
+    pub fn validated(self) -> Result<Self> {
+        match self {
+            TorqueLimit::Limit(v) if !(v.is_finite() && v > 0.0) => Err(Error::invalid(
+                "torque_limit",
+                format!("must be positive and finite (or \"unlimited\"), got {v}"),
+            )),
+            other => Ok(other),
+        }
+    }
+}
+
+impl Serialize for TorqueLimit {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            TorqueLimit::Limit(v) => s.serialize_f64(*v),
+            TorqueLimit::Unlimited => s.serialize_str("unlimited"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for TorqueLimit {
+    fn deserialize<De: serde::Deserializer<'de>>(d: De) -> std::result::Result<Self, De::Error> {
+        struct Visit;
+        impl serde::de::Visitor<'_> for Visit {
+            type Value = TorqueLimit;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a positive number of N m or \"unlimited\"")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> std::result::Result<TorqueLimit, E> {
+                TorqueLimit::Limit(v).validated().map_err(E::custom)
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<TorqueLimit, E> {
+                self.visit_f64(v as f64)
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<TorqueLimit, E> {
+                self.visit_f64(v as f64)
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<TorqueLimit, E> {
+                if v == "unlimited" {
+                    Ok(TorqueLimit::Unlimited)
+                } else {
+                    Err(E::custom(format!("expected a number of N m or \"unlimited\", got {v:?}")))
+                }
+            }
+            fn visit_unit<E: serde::de::Error>(self) -> std::result::Result<TorqueLimit, E> {
+                Ok(TorqueLimit::Unlimited)
+            }
+        }
+        d.deserialize_any(Visit)
+    }
 }
 
 /// Soft range limits of the ankle and knee hinges (not in the paper, whose hinges turn freely).
@@ -139,7 +280,7 @@ fn default_time_step() -> f64 {
     0.02
 }
 fn default_substeps() -> usize {
-    1
+    PLANT_SUBSTEPS
 }
 fn default_gravity() -> f64 {
     9.81
@@ -171,6 +312,8 @@ impl Default for HopperConfig {
         HopperConfig {
             time_step: default_time_step(),
             substeps: default_substeps(),
+            integrator: Integrator::default(),
+            torque_limit: TorqueLimit::default(),
             gravity: default_gravity(),
             friction: default_friction(),
             sigma: default_sigma(),
@@ -206,6 +349,15 @@ fn positive(field: &str, v: f64) -> Result<f64> {
 }
 
 impl HopperConfig {
+    /// The planners' model of the default hopper: the same physics in one step of the paper's
+    /// 20 ms (`substeps = 1`), cheaper to differentiate; the plant keeps [`PLANT_SUBSTEPS`].
+    pub fn planner() -> Self {
+        HopperConfig {
+            substeps: 1,
+            ..HopperConfig::default()
+        }
+    }
+
     /// Parse a TOML document; unknown keys and wrong types are errors naming the key.
     pub fn from_toml_str(text: &str) -> Result<Self> {
         let cfg: HopperConfig = toml::from_str(text)
@@ -234,10 +386,12 @@ impl HopperConfig {
                 format!("must be between 1 and 1000, got {}", self.substeps),
             ));
         }
+        self.torque_limit.validated()?;
         positive("gravity", self.gravity)?;
         positive("friction", self.friction)?;
         positive("sigma", self.sigma)?;
         positive("density", self.density)?;
+
         if let Some(t) = self.top_length {
             positive("top_length", t)?;
         }

@@ -131,19 +131,20 @@ pub fn cholesky_leading(k: &mut SMatrix<f64, MAX_ROWS, MAX_ROWS>, m: usize) -> b
     true
 }
 
-/// Solve `L L^T y = b` in place for the leading `m` entries, `L` from [`cholesky_leading`].
-pub fn solve_leading(l: &SMatrix<f64, MAX_ROWS, MAX_ROWS>, m: usize, b: &mut SVector<f64, MAX_ROWS>) {
+/// Solve `L L^T y = b` in place for the leading `m` entries of `b`, `L` from
+/// [`cholesky_leading`]; `b` holds reals or dual numbers (the solve is linear in `b`).
+pub fn solve_leading<D: num_dual::DualNum<Primitive = f64> + Copy>(l: &SMatrix<f64, MAX_ROWS, MAX_ROWS>, m: usize, b: &mut [D]) {
     for i in 0..m {
         let mut s = b[i];
         for p in 0..i {
-            s -= l[(i, p)] * b[p];
+            s -= b[p] * l[(i, p)];
         }
         b[i] = s / l[(i, i)];
     }
     for i in (0..m).rev() {
         let mut s = b[i];
         for p in i + 1..m {
-            s -= l[(p, i)] * b[p];
+            s -= b[p] * l[(p, i)];
         }
         b[i] = s / l[(i, i)];
     }
@@ -265,7 +266,7 @@ impl Problem {
             }
             let wf = w.component_mul(&cur.f);
             let mut y = wf;
-            solve_leading(&l, m, &mut y);
+            solve_leading(&l, m, y.as_mut_slice());
             let mut dx = SVector::<f64, MAX_ROWS>::zeros();
             for e in 0..m {
                 dx[e] = -y[e] / w[e];

@@ -229,10 +229,10 @@ pub fn terms<D: DualNum<Primitive = f64> + Copy>(
     Terms { kin, mass, tau }
 }
 
-/// Cholesky factor `L` (lower) of a symmetric positive definite 5x5 matrix.
-pub fn cholesky<D: DualNum<Primitive = f64> + Copy>(a: &[[D; NQ]; NQ]) -> [[D; NQ]; NQ] {
-    let mut l = [[D::zero(); NQ]; NQ];
-    for j in 0..NQ {
+/// Cholesky factor `L` (lower) of a symmetric positive definite `N x N` matrix.
+pub fn cholesky<D: DualNum<Primitive = f64> + Copy, const N: usize>(a: &[[D; N]; N]) -> [[D; N]; N] {
+    let mut l = [[D::zero(); N]; N];
+    for j in 0..N {
         let mut d = a[j][j];
         for k in 0..j {
             d -= l[j][k] * l[j][k];
@@ -240,7 +240,7 @@ pub fn cholesky<D: DualNum<Primitive = f64> + Copy>(a: &[[D; NQ]; NQ]) -> [[D; N
         let djj = d.sqrt();
         l[j][j] = djj;
         let inv = djj.recip();
-        for i in j + 1..NQ {
+        for i in j + 1..N {
             let mut s = a[i][j];
             for k in 0..j {
                 s -= l[i][k] * l[j][k];
@@ -252,9 +252,9 @@ pub fn cholesky<D: DualNum<Primitive = f64> + Copy>(a: &[[D; NQ]; NQ]) -> [[D; N
 }
 
 /// Solve `L y = b` (forward substitution).
-pub fn forward_solve<D: DualNum<Primitive = f64> + Copy>(l: &[[D; NQ]; NQ], b: &[D; NQ]) -> [D; NQ] {
+pub fn forward_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[D; N]; N], b: &[D; N]) -> [D; N] {
     let mut y = *b;
-    for i in 0..NQ {
+    for i in 0..N {
         let mut s = y[i];
         for k in 0..i {
             s -= l[i][k] * y[k];
@@ -265,11 +265,11 @@ pub fn forward_solve<D: DualNum<Primitive = f64> + Copy>(l: &[[D; NQ]; NQ], b: &
 }
 
 /// Solve `L^T x = y` (backward substitution).
-pub fn backward_solve<D: DualNum<Primitive = f64> + Copy>(l: &[[D; NQ]; NQ], y: &[D; NQ]) -> [D; NQ] {
+pub fn backward_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[D; N]; N], y: &[D; N]) -> [D; N] {
     let mut y = *y;
-    for i in (0..NQ).rev() {
+    for i in (0..N).rev() {
         let mut s = y[i];
-        for k in i + 1..NQ {
+        for k in i + 1..N {
             s -= l[k][i] * y[k];
         }
         y[i] = s / l[i][i];
@@ -278,7 +278,7 @@ pub fn backward_solve<D: DualNum<Primitive = f64> + Copy>(l: &[[D; NQ]; NQ], y: 
 }
 
 /// Solve `L L^T x = b`.
-pub fn cholesky_solve<D: DualNum<Primitive = f64> + Copy>(l: &[[D; NQ]; NQ], b: &[D; NQ]) -> [D; NQ] {
+pub fn cholesky_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[D; N]; N], b: &[D; N]) -> [D; N] {
     backward_solve(l, &forward_solve(l, b))
 }
 

@@ -31,17 +31,22 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod config;
+pub mod conserving;
 pub mod contact;
 pub mod cost;
 pub mod dynamics;
 pub mod trajectory;
 
-pub use config::{HopperConfig, JointLimits, Segment, SegmentSpec};
+pub use config::{
+    DEFAULT_TORQUE_LIMIT, HopperConfig, Integrator, JointLimits, PLANT_SUBSTEPS, Segment, SegmentSpec,
+    TorqueLimit,
+};
 pub use cost::HopperCost;
 pub use trajectory::Trajectory;
 
 use crate::error::Result;
 use crate::model::{Dynamics, Linearization, Matrix, Vector};
+use conserving::{Chain, Phase, Scalar};
 use contact::{MAX_ROWS, Problem};
 use dynamics::{NC, NQ, Params, SPHERES};
 use nalgebra::{SMatrix, SVector};
@@ -170,14 +175,63 @@ pub struct StepReport {
     pub iterations: usize,
 }
 
+/// States more than this far inside the ground (m) are refused by [`Hopper::check_state`].
+pub const PENETRATION_TOLERANCE: f64 = 0.001;
+
+/// What one step did to the quantities physics conserves ([`Hopper::audit_step`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StepAudit {
+    /// Both states have every capsule above the airborne clearance: only gravity acts on the
+    /// centre of mass.
+    pub airborne: bool,
+    /// `|v_com(next) - v_com(x) - (0, -g h)|` (m/s): zero for ballistic motion.
+    pub ballistic_deviation: f64,
+    /// Energy change not paid by the hinge torques, `E(next) - E(x) - u . (theta(next) -
+    /// theta(x))` over the hinges (J): at most zero when contact and integration add no energy.
+    pub energy_gain: f64,
+}
+
 /// The planar three-capsule hopper, a [`Dynamics<10, 2>`].
 #[derive(Clone, Debug)]
 pub struct Hopper {
     config: HopperConfig,
     segments: [Segment; 3],
     params: Params,
+    chain: Chain,
     h: f64,
+    /// The contact smoothing of one substep: `sigma h / time_step` (m/s).
+    sigma: f64,
     contact: bool,
+}
+
+/// The two edge rows `J_n +/- mu J_t` of one sphere's friction cone and their velocities
+/// `b = gap / h +/- mu J_t qdot` (the free row velocities of the contact solve).
+fn edge_rows<D: Scalar>(
+    row: &conserving::SphereRow<D>,
+    qdot: &[D; NQ],
+    mu: f64,
+    h: f64,
+) -> ([[D; NQ]; 2], [D; 2]) {
+    let mut vt = D::zero();
+    for i in 0..NQ {
+        vt += row.jt[i] * qdot[i];
+    }
+    let edge = |sgn: f64| -> ([D; NQ], D) {
+        (
+            std::array::from_fn(|i| row.jn[i] + row.jt[i] * (sgn * mu)),
+            row.gap / h + vt * (sgn * mu),
+        )
+    };
+    let (plus, minus) = (edge(1.0), edge(-1.0));
+    ([plus.0, minus.0], [plus.1, minus.1])
+}
+
+/// What the substeps of one control step did at the contacts.
+#[derive(Clone, Copy, Debug, Default)]
+struct ContactLog {
+    impulses: [ContactImpulse; NC],
+    residual: f64,
+    iterations: usize,
 }
 
 /// One substep's active rows and their Jacobians.
@@ -205,16 +259,22 @@ impl Hopper {
         let segments = config.resolved_segments()?;
         let params = Params::new(&segments, config.gravity, config.joint_limits);
         let h = config.time_step / config.substeps as f64;
+        let chain = Chain::new(&params);
+        let sigma = config.sigma / config.substeps as f64;
         Ok(Hopper {
             config,
             segments,
             params,
+            chain,
             h,
+            sigma,
             contact: true,
         })
     }
 
-    /// The paper's hopper (Table I, mu = 1, sigma = 1, h = 20 ms).
+    /// The paper's hopper (Table I, mu = 1, sigma = 1 m/s, 20 ms control step) on the default
+    /// physics: the conserving integrator in [`PLANT_SUBSTEPS`] substeps, hinge torques limited
+    /// to [`DEFAULT_TORQUE_LIMIT`].
     pub fn paper() -> Self {
         // The default configuration is valid by construction.
         Self::new(HopperConfig::default()).unwrap_or_else(|e| unreachable!("default hopper config: {e}"))
@@ -339,7 +399,7 @@ impl Hopper {
             .fold(f64::INFINITY, f64::min)
     }
 
-    fn substep(&self, q: &[f64; NQ], v: &[f64; NQ], u: &[f64; 2]) -> Substep {
+    fn euler_substep(&self, q: &[f64; NQ], v: &[f64; NQ], u: &[f64; 2]) -> Substep {
         let h = self.h;
         let p = &self.params;
         let t = dynamics::terms(p, q, v, u);
@@ -360,7 +420,7 @@ impl Hopper {
             };
         }
         let mu = self.config.friction;
-        let sigma = self.config.sigma;
+        let sigma = self.sigma;
         let mut cand_j = [[0.0; NQ]; MAX_ROWS];
         let mut cand_b = [0.0; MAX_ROWS];
         for k in 0..NC {
@@ -462,8 +522,254 @@ impl Hopper {
         }
     }
 
+    /// How far the state `x` is inside the ground: `Ok` when no capsule is more than
+    /// [`PENETRATION_TOLERANCE`] below the ground plane and every coordinate is finite, otherwise
+    /// an error naming `field` (a state deep in the ground is not a physical state: the contact
+    /// would push it out with a velocity of the depth over the step).
+    pub fn check_state(&self, x: &Vector<NX>, field: &str) -> Result<()> {
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(crate::error::Error::invalid(
+                format!("{field}[{i}]"),
+                format!("must be finite, got {}", x[i]),
+            ));
+        }
+        let c = self.clearance(x);
+        if c < -PENETRATION_TOLERANCE {
+            return Err(crate::error::Error::invalid(
+                field,
+                format!(
+                    "a capsule is {:.4} m inside the ground (more than the tolerance of {PENETRATION_TOLERANCE} m); lift the state so that its lowest point is at or above z = 0",
+                    -c
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The physics audit of one step `x -> next` under the command `u` (see [`StepAudit`]);
+    /// a state counts as airborne when its lowest capsule point is above `airborne_clearance`.
+    pub fn audit_step(&self, x: &Vector<NX>, u: &Vector<NU>, next: &Vector<NX>, airborne_clearance: f64) -> StepAudit {
+        let ua = self.applied_torques(u);
+        let work = ua[0] * (next[3] - x[3]) + ua[1] * (next[4] - x[4]);
+        let (_, v0) = self.com(x);
+        let (_, v1) = self.com(next);
+        let g = self.config.gravity * self.config.time_step;
+        StepAudit {
+            airborne: self.clearance(x) > airborne_clearance && self.clearance(next) > airborne_clearance,
+            ballistic_deviation: (v1[0] - v0[0]).hypot(v1[1] - v0[1] + g),
+            energy_gain: self.energy(next) - self.energy(x) - work,
+        }
+    }
+
+    /// The hinge torques the model applies for the command `u`: `u` clamped to the torque
+    /// limit ([`HopperConfig::torque_limit`]).
+    pub fn applied_torques(&self, u: &Vector<NU>) -> Vector<NU> {
+        match self.config.torque_limit.value() {
+            Some(t) => u.map(|v| v.clamp(-t, t)),
+            None => *u,
+        }
+    }
+
     /// One control step with the contact impulses it applied.
     pub fn step_report(&self, x: &Vector<NX>, u: &Vector<NU>) -> StepReport {
+        let u = self.applied_torques(u);
+        match self.config.integrator {
+            Integrator::Euler => self.euler_step_report(x, &u),
+            Integrator::Conserving => {
+                let mut log = ContactLog::default();
+                let next = self.conserving_step(&to_arr::<NX>(x, 0), &[u[0], u[1]], &mut log);
+                StepReport {
+                    next: Vector::<NX>::from(next),
+                    impulses: log.impulses,
+                    residual: log.residual,
+                    iterations: log.iterations,
+                }
+            }
+        }
+    }
+
+    /// One control step of the conserving integrator ([`conserving`]) from the state `x` of
+    /// the documented layout, generic over the scalar (its derivatives are those of the step).
+    fn conserving_step<D: Scalar>(&self, x: &[D; NX], u: &[D; 2], log: &mut ContactLog) -> [D; NX] {
+        let mut y = self.chain.to_phase(x);
+        for _ in 0..self.config.substeps {
+            y = self.conserving_substep(&y, u, log);
+        }
+        self.chain.from_phase(&y)
+    }
+
+    /// One substep of the conserving integrator: the flight prediction, then the contact
+    /// impulses at the predicted configuration ([`conserving`], steps 1-3). For dual numbers
+    /// the impulses are differentiated through their stationarity conditions (implicit-function
+    /// theorem, `ds = -H^-1 dF`).
+    fn conserving_substep<D: Scalar>(&self, y: &Phase<D>, u: &[D; 2], log: &mut ContactLog) -> Phase<D> {
+        let h = self.h;
+        let chain = &self.chain;
+        let conserving::Drift { y: yf, chol, qdot } = chain.kick_drift(y, u, h);
+        if !self.contact {
+            return yf;
+        }
+        let mu = self.config.friction;
+        let sigma = self.sigma;
+        let zero = D::zero();
+        // Candidate rows: both edges of every sphere's friction cone at the predicted end, on
+        // the real parts first, to find the spheres near the ground.
+        let yr: Phase<f64> = yf.map(|d| d.re());
+        let qr = qdot.map(|d| d.re());
+        let absr = chain.absolute(&[yr[2], yr[3], yr[4]]);
+        let mut cand_jr = [[0.0; NQ]; MAX_ROWS];
+        let mut cand_br = [0.0; MAX_ROWS];
+        for k in 0..NC {
+            let (j, b) = edge_rows(&chain.sphere(&yr, &absr, k), &qr, mu, h);
+            cand_jr[2 * k..2 * k + 2].copy_from_slice(&j);
+            cand_br[2 * k..2 * k + 2].copy_from_slice(&b);
+        }
+        let mut active = [false; MAX_ROWS];
+        for k in 0..NC {
+            let on = cand_br[2 * k].min(cand_br[2 * k + 1]) < contact::CUTOFF * sigma;
+            active[2 * k] = on;
+            active[2 * k + 1] = on;
+        }
+        if !active.contains(&true) {
+            return yf;
+        }
+        // The rows as functions of (x, u), for the spheres in the solve.
+        let abs = D::TANGENT.then(|| chain.absolute(&[yf[2], yf[3], yf[4]]));
+        let mut cand_j = [[zero; NQ]; MAX_ROWS];
+        let mut cand_b = [zero; MAX_ROWS];
+        let mut have = [false; NC];
+        let inv_mass = 1.0 / chain.mass;
+        loop {
+            for k in 0..NC {
+                if active[2 * k] && !have[k] {
+                    have[k] = true;
+                    let (j, b) = match &abs {
+                        Some(abs) => edge_rows(&chain.sphere(&yf, abs, k), &qdot, mu, h),
+                        None => (
+                            [0, 1].map(|e| cand_jr[2 * k + e].map(D::from)),
+                            [0, 1].map(|e| D::from(cand_br[2 * k + e])),
+                        ),
+                    };
+                    cand_j[2 * k..2 * k + 2].copy_from_slice(&j);
+                    cand_b[2 * k..2 * k + 2].copy_from_slice(&b);
+                }
+            }
+            let mut id = [0usize; MAX_ROWS];
+            let mut m = 0;
+            for r in 0..MAX_ROWS {
+                if active[r] {
+                    id[m] = r;
+                    m += 1;
+                }
+            }
+            // y_e = M^-1 J_e^T and the Delassus matrix A = J M^-1 J^T.
+            let mut ys = [[zero; NQ]; MAX_ROWS];
+            for e in 0..m {
+                let j = &cand_j[id[e]];
+                let w = chain.angle_rates(&chol, &[j[2], j[3], j[4]]);
+                ys[e] = [j[0] * inv_mass, j[1] * inv_mass, w[0], w[1], w[2]];
+            }
+            let mut a = [[zero; MAX_ROWS]; MAX_ROWS];
+            let mut prob = Problem {
+                m,
+                a: SMatrix::identity(),
+                b: SVector::zeros(),
+                c: SVector::zeros(),
+                sigma,
+            };
+            for e in 0..m {
+                for f in e..m {
+                    let mut v = zero;
+                    for i in 0..NQ {
+                        v += cand_j[id[e]][i] * ys[f][i];
+                    }
+                    a[e][f] = v;
+                    a[f][e] = v;
+                    prob.a[(e, f)] = v.re();
+                    prob.a[(f, e)] = v.re();
+                }
+                prob.b[e] = cand_b[id[e]].re();
+            }
+            // Rows come in pairs (+, -) of the same sphere.
+            for e in (0..m).step_by(2) {
+                let c = 0.5 * (prob.a[(e, e)] + prob.a[(e + 1, e + 1)]);
+                prob.c[e] = c;
+                prob.c[e + 1] = c;
+            }
+            let sol = prob.solve();
+            let mut s = [zero; MAX_ROWS];
+            for e in 0..m {
+                s[e] = D::from(sol.s[e]);
+            }
+            if D::TANGENT {
+                // The stationarity conditions F_e = (A s)_e + b_e + (eps a_e - c_e) s_e +
+                // S^-1(c_e s_e) at the solution, with the data as functions of (x, u); the
+                // tangent of S^-1(c_e s_e) in c_e is s_e / Phi_e.
+                let mut g = [zero; MAX_ROWS];
+                for e in 0..m {
+                    let c = (a[e][e] + a[e ^ 1][e ^ 1]) * 0.5;
+                    let se = sol.s[e];
+                    let mut f = cand_b[id[e]] + a[e][e] * (contact::REGULARISATION * se) - c * se
+                        + (c - prob.c[e]) * (se / sol.cdf[e].max(1e-300));
+                    for j in 0..m {
+                        f += a[e][j] * sol.s[j];
+                    }
+                    g[e] = f - f.re();
+                }
+                let mut lk = SMatrix::<f64, MAX_ROWS, MAX_ROWS>::zeros();
+                let mut w = SVector::<f64, MAX_ROWS>::zeros();
+                if prob.factor_scaled_hessian(&sol.cdf, &mut lk, &mut w) {
+                    for e in 0..m {
+                        g[e] *= w[e];
+                    }
+                    contact::solve_leading(&lk, m, &mut g[..m]);
+                    for e in 0..m {
+                        s[e] -= g[e] * w[e];
+                    }
+                }
+            }
+            let mut dp = [zero; NQ];
+            let mut dqdot = [zero; NQ];
+            for e in 0..m {
+                for i in 0..NQ {
+                    dp[i] += cand_j[id[e]][i] * s[e];
+                    dqdot[i] += ys[e][i] * s[e];
+                }
+            }
+            // Rows left out must stay far from contact after the step.
+            let mut grew = false;
+            for r in 0..MAX_ROWS {
+                if !active[r] {
+                    let w = cand_br[r] + (0..NQ).map(|i| cand_jr[r][i] * dqdot[i].re()).sum::<f64>();
+                    if w < contact::CUTOFF * sigma {
+                        active[r] = true;
+                        active[r ^ 1] = true;
+                        grew = true;
+                    }
+                }
+            }
+            if grew {
+                continue;
+            }
+            log.residual = log.residual.max(sol.residual);
+            log.iterations += sol.iterations;
+            for e in 0..m {
+                let r = id[e];
+                let sgn = if r % 2 == 0 { 1.0 } else { -1.0 };
+                log.impulses[r / 2].normal += sol.s[e];
+                log.impulses[r / 2].tangential += sgn * mu * sol.s[e];
+            }
+            let mut out = yf;
+            for i in 0..NQ {
+                out[i] += dqdot[i] * h;
+                out[NQ + i] += dp[i];
+            }
+            return out;
+        }
+    }
+
+    /// One control step of the semi-implicit Euler integrator with its contact impulses.
+    fn euler_step_report(&self, x: &Vector<NX>, u: &Vector<NU>) -> StepReport {
         let mut q = to_arr::<NQ>(x, 0);
         let mut v = to_arr::<NQ>(x, NQ);
         let uu = [u[0], u[1]];
@@ -471,7 +777,7 @@ impl Hopper {
         let mut residual: f64 = 0.0;
         let mut iterations = 0;
         for _ in 0..self.config.substeps {
-            let st = self.substep(&q, &v, &uu);
+            let st = self.euler_substep(&q, &v, &uu);
             if let Some(sol) = &st.sol {
                 residual = residual.max(sol.residual);
                 iterations += sol.iterations;
@@ -499,7 +805,7 @@ impl Hopper {
 
     /// Jacobian of one substep w.r.t. `(q, v, u)` (10 x 12), by dual numbers through the smooth
     /// parts and the implicit-function theorem through the contact solve.
-    fn substep_jacobian(
+    fn euler_substep_jacobian(
         &self,
         q: &[f64; NQ],
         v: &[f64; NQ],
@@ -543,7 +849,7 @@ impl Hopper {
             vjac.set_row(i, &eps_of(&vn[i]).transpose());
         }
         if let Some(sol) = &st.sol {
-            let sigma = self.config.sigma;
+            let sigma = self.sigma;
             // Real parts: Y = M^-1 J^T and the Delassus matrix.
             let lr: [[f64; NQ]; NQ] = std::array::from_fn(|i| std::array::from_fn(|j| l[i][j].re));
             let mut y = [[0.0; NQ]; MAX_ROWS];
@@ -605,7 +911,7 @@ impl Hopper {
                     for e in 0..m {
                         col[e] = w[e] * fp[(e, c)];
                     }
-                    contact::solve_leading(&lk, m, &mut col);
+                    contact::solve_leading(&lk, m, col.as_mut_slice());
                     for e in 0..m {
                         let ds = -w[e] * col[e];
                         for i in 0..NQ {
@@ -634,14 +940,57 @@ impl Dynamics<NX, NU> for Hopper {
     }
 
     fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<NX, NU> {
+        // A clamped torque does not respond to its command.
+        let limit = self.config.torque_limit.value().unwrap_or(f64::INFINITY);
+        let free = [u[0].abs() <= limit, u[1].abs() <= limit];
+        let ua = self.applied_torques(u);
+        let mut lin = match self.config.integrator {
+            Integrator::Euler => self.euler_linearize(x, &ua),
+            Integrator::Conserving => {
+                type D = DualSVec64<12>;
+                let var = |v: f64, i: usize| D::new(v, Derivative::some(SVector::<f64, 12>::ith(i, 1.0)));
+                let xd: [D; NX] = std::array::from_fn(|i| var(x[i], i));
+                let ud: [D; 2] = std::array::from_fn(|i| var(ua[i], NX + i));
+                let next = self.conserving_step(&xd, &ud, &mut ContactLog::default());
+                // The next state from the real path, so that it is bit for bit `step`'s (dual
+                // arithmetic rounds its real parts differently).
+                let mut lin = Linearization {
+                    next: self.step_report(x, &ua).next,
+                    fx: Matrix::<NX, NX>::zeros(),
+                    fu: Matrix::<NX, NU>::zeros(),
+                };
+                for (r, v) in next.iter().enumerate() {
+                    let g = v.eps.unwrap_generic(nalgebra::Const::<12>, nalgebra::U1);
+                    for c in 0..NX {
+                        lin.fx[(r, c)] = g[c];
+                    }
+                    for c in 0..NU {
+                        lin.fu[(r, c)] = g[NX + c];
+                    }
+                }
+                lin
+            }
+        };
+        for (c, f) in free.iter().enumerate() {
+            if !f {
+                lin.fu.column_mut(c).fill(0.0);
+            }
+        }
+        lin
+    }
+}
+
+impl Hopper {
+    /// The semi-implicit Euler step with its Jacobians, chained over the substeps.
+    fn euler_linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<NX, NU> {
         let mut q = to_arr::<NQ>(x, 0);
         let mut v = to_arr::<NQ>(x, NQ);
         let uu = [u[0], u[1]];
         let mut fx = Matrix::<NX, NX>::identity();
         let mut fu = Matrix::<NX, NU>::zeros();
         for _ in 0..self.config.substeps {
-            let st = self.substep(&q, &v, &uu);
-            let j = self.substep_jacobian(&q, &v, &uu, &st);
+            let st = self.euler_substep(&q, &v, &uu);
+            let j = self.euler_substep_jacobian(&q, &v, &uu, &st);
             let jx: Matrix<NX, NX> = j.fixed_view::<NX, NX>(0, 0).into_owned();
             let ju: Matrix<NX, NU> = j.fixed_view::<NX, NU>(0, NX).into_owned();
             fx = jx * fx;
