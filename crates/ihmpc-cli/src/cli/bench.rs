@@ -1,0 +1,339 @@
+//! `ihmpc bench`: micro-benchmarks that print one JSON object.
+
+use anyhow::{Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use ihmpc::ddp::{Ddp, DdpOptions, WarmStart};
+use ihmpc::model::{
+    Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector,
+};
+use ihmpc_paper::systems::lqr::Lqr;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use serde_json::json;
+use std::time::Instant;
+
+/// Benchmarks.
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    command: BenchCommand,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// One DDP iteration (derivatives, backward pass, forward pass with line search) on an LQR
+    /// problem (random stable, or Crocoddyl's `ActionModelLQR`); prints the median over many
+    /// repeats after warm-up.
+    Lqr(LqrArgs),
+    /// One hopper step and its Jacobians (f_x, f_u), in flight and in ground contact.
+    Hopper(super::hopper::HopperBenchArgs),
+}
+
+/// Which DDP variant to time.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Variant {
+    /// Full second-order DDP (tensor terms of eqs. 11c-e; zero for linear dynamics).
+    Ddp,
+    /// Gauss-Newton / iLQR.
+    Ilqr,
+}
+
+/// Which LQR problem to time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Problem {
+    /// `Lqr::random_stable(seed)` from a random start with random controls.
+    Random,
+    /// Crocoddyl's `ActionModelLQR(nx, nu)`: `A = I`, `B = [I; 0]`, stage cost
+    /// `1/2 |x|^2 + 1/2 |u|^2 + sum x + sum u`, terminal cost `1/2 |x|^2 + sum x`, from
+    /// `x0 = linspace(-1, 1, nx)` with zero controls (bench/crocoddyl/README.md).
+    Crocoddyl,
+}
+
+#[derive(Args, Debug)]
+struct LqrArgs {
+    /// State dimension (supported: 1-12, 16, 20, 24, 32).
+    #[arg(long, default_value_t = 12)]
+    nx: usize,
+    /// Control dimension (supported: 1-6, 8; at most nx).
+    #[arg(long, default_value_t = 3)]
+    nu: usize,
+    /// Number of steps.
+    #[arg(long, default_value_t = 100)]
+    horizon: usize,
+    /// Timed repeats.
+    #[arg(long, default_value_t = 2000)]
+    repeats: usize,
+    /// Untimed warm-up repeats.
+    #[arg(long, default_value_t = 200)]
+    warmup: usize,
+    /// Seed of the random problem and start.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// DDP variant.
+    #[arg(long, value_enum, default_value_t = Variant::Ddp)]
+    variant: Variant,
+    /// Problem.
+    #[arg(long, value_enum, default_value_t = Problem::Random)]
+    problem: Problem,
+}
+
+/// Linear dynamics `x' = A x + B u` with the quadratic costs of an [`Lqr`] plus linear terms:
+/// running cost `lqr + q . x + r . u`, terminal cost `lqr + q . x` (Crocoddyl's
+/// `ActionModelLQR` with `N = 0`, drift free). All matrices are dense.
+struct AffineQuadratic<const NX: usize, const NU: usize> {
+    lqr: Lqr<NX, NU>,
+    q: Vector<NX>,
+    r: Vector<NU>,
+}
+
+impl<const NX: usize, const NU: usize> AffineQuadratic<NX, NU> {
+    /// `ActionModelLQR(NX, NU)`: `A = I`, `B = [I; 0]`, `Q = R = Qf = I`, `q = r = 1`.
+    fn crocoddyl() -> Self {
+        AffineQuadratic {
+            lqr: Lqr {
+                a: Matrix::identity(),
+                b: Matrix::identity(),
+                q: Matrix::identity(),
+                r: Matrix::identity(),
+                qf: Matrix::identity(),
+            },
+            q: Vector::repeat(1.0),
+            r: Vector::repeat(1.0),
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> Dynamics<NX, NU> for AffineQuadratic<NX, NU> {
+    fn step(&self, x: &Vector<NX>, u: &Vector<NU>) -> Vector<NX> {
+        self.lqr.step(x, u)
+    }
+    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<NX, NU> {
+        self.lqr.linearize(x, u)
+    }
+    fn contract_hessian(&self, x: &Vector<NX>, u: &Vector<NU>, w: &Vector<NX>) -> Contraction<NX, NU> {
+        self.lqr.contract_hessian(x, u, w)
+    }
+    fn linearize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut Linearization<NX, NU>) {
+        self.lqr.linearize_into(x, u, out)
+    }
+    fn is_affine(&self) -> bool {
+        true
+    }
+}
+
+impl<const NX: usize, const NU: usize> RunningCost<NX, NU> for AffineQuadratic<NX, NU> {
+    fn cost(&self, x: &Vector<NX>, u: &Vector<NU>) -> f64 {
+        RunningCost::cost(&self.lqr, x, u) + self.q.dot(x) + self.r.dot(u)
+    }
+    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<NX, NU> {
+        let mut out = RunningCost::quadratize(&self.lqr, x, u);
+        self.add_linear_terms(x, u, &mut out);
+        out
+    }
+    fn quadratize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<NX, NU>) {
+        self.lqr.quadratize_into(x, u, out);
+        self.add_linear_terms(x, u, out);
+    }
+}
+
+impl<const NX: usize, const NU: usize> AffineQuadratic<NX, NU> {
+    fn add_linear_terms(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<NX, NU>) {
+        out.l += self.q.dot(x) + self.r.dot(u);
+        out.lx += self.q;
+        out.lu += self.r;
+    }
+}
+
+impl<const NX: usize, const NU: usize> TerminalCost<NX> for AffineQuadratic<NX, NU> {
+    fn cost(&self, x: &Vector<NX>) -> f64 {
+        TerminalCost::cost(&self.lqr, x) + self.q.dot(x)
+    }
+    fn quadratize(&self, x: &Vector<NX>) -> (f64, Vector<NX>, Matrix<NX, NX>) {
+        let (l, lx, lxx) = TerminalCost::quadratize(&self.lqr, x);
+        (l + self.q.dot(x), lx + self.q, lxx)
+    }
+}
+
+/// Crocoddyl 3.2.1's costs before and after one iteration on `ActionModelLQR(12, 3)` with 100
+/// running nodes (bench/crocoddyl/README.md; the second is the exact optimum).
+const CROCODDYL_12_3_100: (f64, f64) = (238.72727272727266, 229.04138157792877);
+
+/// Run `ihmpc bench ...`.
+pub fn run(args: BenchArgs) -> Result<()> {
+    match args.command {
+        BenchCommand::Lqr(a) => bench_lqr(&a),
+        BenchCommand::Hopper(a) => super::hopper::bench(&a),
+    }
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json::Value> {
+    match a.problem {
+        Problem::Random => {
+            let sys = Lqr::<NX, NU>::random_stable(a.seed);
+            let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed.wrapping_add(1));
+            let mut gauss = || -> f64 { StandardNormal.sample(&mut rng) };
+            let x0 = Vector::<NX>::from_fn(|_, _| gauss());
+            let init: Vec<Vector<NU>> = (0..a.horizon)
+                .map(|_| Vector::<NU>::from_fn(|_, _| gauss()))
+                .collect();
+            time_solve(a, &sys, &x0, &init)
+        }
+        Problem::Crocoddyl => {
+            let sys = AffineQuadratic::<NX, NU>::crocoddyl();
+            let x0 = Vector::<NX>::from_fn(|i, _| {
+                if NX == 1 {
+                    -1.0
+                } else {
+                    -1.0 + 2.0 * i as f64 / (NX - 1) as f64
+                }
+            });
+            let init = vec![Vector::<NU>::zeros(); a.horizon];
+            let mut out = time_solve(a, &sys, &x0, &init)?;
+            if (NX, NU, a.horizon) == (12, 3, 100) {
+                let (j0, j1) = CROCODDYL_12_3_100;
+                let (c0, c1) = (out["initial_cost"].as_f64(), out["cost_after_iteration"].as_f64());
+                let off = |c: Option<f64>, r: f64| c.is_none_or(|c| (c - r).abs() > 1e-9 * r.abs());
+                if off(c0, j0) || off(c1, j1) {
+                    bail!("costs {c0:?} -> {c1:?} differ from Crocoddyl's {j0} -> {j1} on the same problem");
+                }
+                out["crocoddyl_initial_cost"] = json!(j0);
+                out["crocoddyl_cost_after_iteration"] = json!(j1);
+            }
+            Ok(out)
+        }
+    }
+}
+
+fn time_solve<M, const NX: usize, const NU: usize>(
+    a: &LqrArgs,
+    sys: &M,
+    x0: &Vector<NX>,
+    init: &[Vector<NU>],
+) -> Result<serde_json::Value>
+where
+    M: Dynamics<NX, NU> + RunningCost<NX, NU> + TerminalCost<NX>,
+{
+    let options = DdpOptions {
+        second_order: matches!(a.variant, Variant::Ddp),
+        max_iterations: 1,
+        ..DdpOptions::default()
+    };
+    let mut ddp = Ddp::<NX, NU>::new(a.horizon, options)?;
+    let mut times = Vec::with_capacity(a.repeats);
+    let mut last = None;
+    for r in 0..a.warmup + a.repeats {
+        let t = Instant::now();
+        let s = ddp.solve(sys, sys, sys, x0, WarmStart::Controls(init))?;
+        let dt = t.elapsed().as_secs_f64();
+        if r >= a.warmup {
+            times.push(dt);
+        }
+        last = Some(s);
+    }
+    let s = last.expect("at least one repeat");
+    if s.iterations != 1 || s.accepted != 1 {
+        bail!("the timed solve did not perform exactly one accepted iteration: {s:?}");
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(json!({
+        "benchmark": "lqr_ddp_iteration",
+        "problem": format!("{:?}", a.problem).to_lowercase(),
+        "nx": NX,
+        "nu": NU,
+        "horizon": a.horizon,
+        "variant": format!("{:?}", a.variant).to_lowercase(),
+        "repeats": a.repeats,
+        "warmup": a.warmup,
+        "median_iteration_seconds": quantile(&times, 0.5),
+        "p10_iteration_seconds": quantile(&times, 0.1),
+        "p90_iteration_seconds": quantile(&times, 0.9),
+        "initial_cost": s.initial_cost,
+        "cost_after_iteration": s.cost,
+        "timed": "Ddp::solve with max_iterations = 1 from the same controls: rollout, derivatives, backward pass, forward pass with line search",
+    }))
+}
+
+macro_rules! dispatch_lqr {
+    ($args:expr; $( ($nx:literal, $nu:literal) ),* $(,)?) => {
+        match ($args.nx, $args.nu) {
+            $( ($nx, $nu) => time_lqr::<$nx, $nu>($args), )*
+            (nx, nu) => bail!(
+                "unsupported size nx={nx}, nu={nu}: the solver is compiled for fixed sizes; \
+                 nx in 1-12, 16, 20, 24, 32 and nu in 1-6, 8 with nu <= nx"
+            ),
+        }
+    };
+}
+
+fn bench_lqr(a: &LqrArgs) -> Result<()> {
+    if a.horizon == 0 {
+        bail!("--horizon must be at least 1");
+    }
+    if a.repeats == 0 {
+        bail!("--repeats must be at least 1");
+    }
+    let out = dispatch_lqr!(a;
+        (1, 1),
+        (2, 1), (2, 2),
+        (3, 1), (3, 2), (3, 3),
+        (4, 1), (4, 2), (4, 3), (4, 4),
+        (5, 1), (5, 2), (5, 3), (5, 4), (5, 5),
+        (6, 1), (6, 2), (6, 3), (6, 4), (6, 5), (6, 6),
+        (7, 1), (7, 2), (7, 3), (7, 4), (7, 5), (7, 6),
+        (8, 1), (8, 2), (8, 3), (8, 4), (8, 5), (8, 6), (8, 8),
+        (9, 1), (9, 2), (9, 3), (9, 4), (9, 5), (9, 6), (9, 8),
+        (10, 1), (10, 2), (10, 3), (10, 4), (10, 5), (10, 6), (10, 8),
+        (11, 1), (11, 2), (11, 3), (11, 4), (11, 5), (11, 6), (11, 8),
+        (12, 1), (12, 2), (12, 3), (12, 4), (12, 5), (12, 6), (12, 8),
+        (16, 2), (16, 4), (16, 8),
+        (20, 5), (20, 8),
+        (24, 6), (24, 8),
+        (32, 8),
+    )?;
+    println!("{}", serde_json::to_string(&out)?);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ihmpc::model::fd;
+
+    /// The Crocoddyl problem: exact derivatives agree with central differences, and one DDP
+    /// iteration reaches Crocoddyl's optimum, after which no further reduction is expected.
+    #[test]
+    fn crocoddyl_problem_matches_crocoddyl() {
+        let sys = AffineQuadratic::<12, 3>::crocoddyl();
+        let x = Vector::<12>::from_fn(|i, _| 0.3 * i as f64 - 1.0);
+        let u = Vector::<3>::new(0.5, -1.5, 2.0);
+        let exact = RunningCost::quadratize(&sys, &x, &u);
+        let approx = fd::cost_quadratic(&sys, &x, &u);
+        assert!((exact.l - approx.l).abs() < 1e-12);
+        assert!((exact.lx - approx.lx).amax() < 1e-7 && (exact.lu - approx.lu).amax() < 1e-7);
+        assert!((exact.lxx - approx.lxx).amax() < 1e-4 && (exact.luu - approx.luu).amax() < 1e-4);
+        let (l, lx, lxx) = TerminalCost::quadratize(&sys, &x);
+        let (fl, flx, flxx) = fd::terminal_quadratic(&sys, &x);
+        assert!((l - fl).abs() < 1e-12 && (lx - flx).amax() < 1e-7 && (lxx - flxx).amax() < 1e-4);
+
+        let x0 = Vector::<12>::from_fn(|i, _| -1.0 + 2.0 * i as f64 / 11.0);
+        let init = vec![Vector::<3>::zeros(); 100];
+        let options = DdpOptions {
+            max_iterations: 1,
+            ..DdpOptions::default()
+        };
+        let mut ddp = Ddp::<12, 3>::new(100, options).unwrap();
+        let s = ddp
+            .solve(&sys, &sys, &sys, &x0, WarmStart::Controls(&init))
+            .unwrap();
+        let (j0, j1) = CROCODDYL_12_3_100;
+        assert!((s.initial_cost - j0).abs() < 1e-9 * j0, "{}", s.initial_cost);
+        assert!((s.cost - j1).abs() < 1e-9 * j1, "{}", s.cost);
+        let again = ddp.solve(&sys, &sys, &sys, &x0, WarmStart::Current).unwrap();
+        assert!(again.expected_reduction.abs() < 1e-9, "{again:?}");
+    }
+}

@@ -1,0 +1,711 @@
+//! `ihmpc hopper ...`: the planar hopper of paper §VII-B as a scriptable tool (JSON in, JSON
+//! out).
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, Subcommand};
+use ihmpc::model::{Dynamics, Vector};
+use ihmpc_paper::systems::hopper::{self as hop, Hopper, HopperConfig, NU, NX, TorqueLimit, Trajectory};
+use serde_json::json;
+use std::io::{BufRead, Write};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// The hopper: model description, simulation steps, benchmark and figures.
+#[derive(Args, Debug)]
+pub struct HopperArgs {
+    #[command(subcommand)]
+    command: Option<HopperCommand>,
+    /// Output folder of the whole hopper pipeline (limit cycle, value function, IHMPC,
+    /// recovery, pushes, model error, plain MPC; summary.json and figures).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    pipeline: PipelineArgs,
+}
+
+/// Options of the whole pipeline (`ihmpc hopper --out DIR`).
+#[derive(Args, Debug)]
+struct PipelineArgs {
+    /// JSON file with pipeline settings (any subset of the fields of
+    /// `ihmpc_paper::experiments::hopper_pipeline::PipelineConfig`); the options below override it.
+    #[arg(long)]
+    settings: Option<PathBuf>,
+    /// Number of recovery starts.
+    #[arg(long)]
+    trials: Option<usize>,
+    /// Seed of the recovery starts and pushes.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Planning horizon (steps).
+    #[arg(long)]
+    horizon: Option<usize>,
+    #[command(flatten)]
+    task: TaskArgs,
+    /// Skip the filmstrips and animations.
+    #[arg(long)]
+    no_figures: bool,
+    /// Hide progress bars.
+    #[arg(long)]
+    quiet: bool,
+    /// Warm-start every step from the shifted plan only (the paper's MPC).
+    #[arg(long)]
+    no_restarts: bool,
+}
+
+#[derive(Subcommand, Debug)]
+enum HopperCommand {
+    /// Print the full model (segments, contact, time step, state layout).
+    Model(ModelArgs),
+    /// Step the dynamics: JSON lines `{"state": [10], "control": [2]}` on stdin, one
+    /// `{"next_state": [10]}` line per input on stdout.
+    Step(StepArgs),
+    /// Draw a trajectory file: filmstrip PNG and SVG, animated GIF.
+    Draw(DrawArgs),
+    /// Run a controller from a given initial state: trajectory, outcome and figures.
+    Run(RunArgs),
+    /// Live view in the browser: IHMPC drives the hopper in real time; push it, throw it
+    /// upside down, switch to plain MPC, lengthen the plant's top segment.
+    Live(LiveArgs),
+}
+
+#[derive(Args, Debug)]
+struct LiveArgs {
+    /// Address to listen on (local only by default).
+    #[arg(long, default_value = "127.0.0.1")]
+    host: String,
+    /// Port (0: any free port; the address is printed).
+    #[arg(long, default_value_t = 8000)]
+    port: u16,
+    /// Planning horizon (steps).
+    #[arg(long, default_value_t = 10)]
+    horizon: usize,
+    /// Seed of the drawn starts (perturbed, lying, upside down).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// TOML model of the plant (defaults: the paper's hopper); the planner keeps the nominal
+    /// model.
+    #[arg(long)]
+    plant_config: Option<PathBuf>,
+    /// Start with the clock paused (advance with the page's step button or `POST /api/step`).
+    #[arg(long)]
+    paused: bool,
+    /// Stop serving after this many seconds of wall-clock time (default: until interrupted).
+    #[arg(long)]
+    exit_after: Option<f64>,
+    /// Warm-start every step from the shifted plan only (the paper's MPC).
+    #[arg(long)]
+    no_restarts: bool,
+    #[command(flatten)]
+    task: TaskArgs,
+}
+
+/// The planner of `ihmpc hopper run`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum ControllerArg {
+    /// IHMPC: the value models around the limit cycle as terminal cost.
+    Ihmpc,
+    /// Plain MPC: no terminal cost.
+    Mpc,
+}
+
+#[derive(Args, Debug)]
+struct RunArgs {
+    /// Initial state: JSON `{"state": [10 numbers]}` (layout of `ihmpc hopper model`).
+    #[arg(long)]
+    init: PathBuf,
+    /// TOML model of the plant (defaults: the paper's hopper); the planner keeps the nominal
+    /// model.
+    #[arg(long)]
+    plant_config: Option<PathBuf>,
+    /// The planner.
+    #[arg(long, value_enum, default_value_t = ControllerArg::Ihmpc)]
+    controller: ControllerArg,
+    /// Simulated time (s).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Planning horizon (steps).
+    #[arg(long, default_value_t = 10)]
+    horizon: usize,
+    /// Output folder (trajectory.json, outcome.json, filmstrip.png/.svg, animation.gif).
+    #[arg(long)]
+    out: PathBuf,
+    /// Skip the filmstrip and animation.
+    #[arg(long)]
+    no_figures: bool,
+    /// Use every n-th state in the GIF.
+    #[arg(long, default_value_t = 2)]
+    gif_stride: usize,
+    /// Warm-start every step from the shifted plan only (the paper's MPC), instead of the
+    /// cheapest of it and two guesses from the cycle.
+    #[arg(long)]
+    no_restarts: bool,
+    #[command(flatten)]
+    task: TaskArgs,
+}
+
+/// The task's speed and the planners' torque bound, shared by the pipeline and `run`.
+#[derive(Args, Debug)]
+struct TaskArgs {
+    /// Fix the target speed `v*` of the task cost (m/s) for the cycle and the planner instead of
+    /// calibrating it to the gait speed; 1 is the paper's cost as written, whose optimal gait on
+    /// this model hops at 0.71 m/s.
+    #[arg(long, conflicts_with = "gait_speed")]
+    target_speed: Option<f64>,
+    /// Mean speed of the gait (m/s; default 1, the paper's task): the cost's target speed is
+    /// calibrated so that the optimal gait hops at it.
+    #[arg(long)]
+    gait_speed: Option<f64>,
+    /// Limit both hinge torques to +-T N m, in the planners' model (their box QP) and in the
+    /// plant; `unlimited` for the paper's unbounded torques (default: 200).
+    #[arg(long, value_parser = parse_torque_limit)]
+    torque_limit: Option<TorqueLimit>,
+}
+
+fn parse_torque_limit(text: &str) -> std::result::Result<TorqueLimit, String> {
+    TorqueLimit::parse(text).map_err(|e| e.to_string())
+}
+
+impl TaskArgs {
+    /// `--target-speed` fixes the cost's target (no calibration); `--gait-speed` sets the speed
+    /// the calibration aims at.
+    fn apply(&self, gait: &mut ihmpc_paper::experiments::hopper::GaitConfig) {
+        if let Some(t) = self.torque_limit {
+            gait.hopper.torque_limit = t;
+        }
+        if let Some(v) = self.target_speed {
+            gait.target_speed = v;
+            gait.gait_speed = None;
+        }
+        if let Some(v) = self.gait_speed {
+            gait.gait_speed = Some(v);
+        }
+    }
+}
+
+/// Where the model comes from.
+#[derive(Args, Debug, Clone)]
+pub struct ModelSource {
+    /// TOML configuration file (defaults: the paper's hopper).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override the top (upper-leg) segment's length (m).
+    #[arg(long)]
+    top_length: Option<f64>,
+}
+
+impl ModelSource {
+    fn config(&self) -> Result<HopperConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => HopperConfig::from_file(p)?,
+            None => HopperConfig::default(),
+        };
+        if let Some(t) = self.top_length {
+            cfg.top_length = Some(t);
+            cfg.validate().context("--top-length")?;
+        }
+        Ok(cfg)
+    }
+
+    fn hopper(&self) -> Result<Hopper> {
+        Ok(Hopper::new(self.config()?)?)
+    }
+}
+
+#[derive(Args, Debug)]
+struct ModelArgs {
+    #[command(flatten)]
+    source: ModelSource,
+    /// Print JSON (the only format).
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
+struct StepArgs {
+    #[command(flatten)]
+    source: ModelSource,
+    /// Simulate without the ground (ballistic flight).
+    #[arg(long)]
+    no_contact: bool,
+}
+
+/// Options of the hopper benchmark (`ihmpc bench hopper`).
+#[derive(Args, Debug)]
+pub struct HopperBenchArgs {
+    #[command(flatten)]
+    source: ModelSource,
+    /// Timed repeats (each the median of a block of calls).
+    #[arg(long, default_value_t = 200)]
+    repeats: usize,
+    /// Calls per timed block.
+    #[arg(long, default_value_t = 200)]
+    block: usize,
+    /// Untimed warm-up calls.
+    #[arg(long, default_value_t = 2000)]
+    warmup: usize,
+}
+
+#[derive(Args, Debug)]
+struct DrawArgs {
+    /// Trajectory JSON file (format of `ihmpc_paper::systems::hopper::Trajectory`).
+    #[arg(long)]
+    trajectory: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Model configuration (used when the trajectory carries none).
+    #[command(flatten)]
+    source: ModelSource,
+    /// Number of poses in the filmstrip.
+    #[arg(long, default_value_t = 8)]
+    frames: usize,
+    /// Use every n-th state in the GIF.
+    #[arg(long, default_value_t = 1)]
+    gif_stride: usize,
+}
+
+/// Run `ihmpc hopper ...`.
+pub fn run(args: HopperArgs) -> Result<()> {
+    match args.command {
+        Some(HopperCommand::Model(a)) => model(&a),
+        Some(HopperCommand::Step(a)) => step(&a),
+        Some(HopperCommand::Draw(a)) => draw(&a),
+        Some(HopperCommand::Run(a)) => run_one(&a),
+        Some(HopperCommand::Live(a)) => live(&a),
+        None => match args.out {
+            Some(out) => pipeline(&args.pipeline, &out),
+            None => bail!(
+                "missing --out DIR or a subcommand: one of model, step, draw, run, live (see `ihmpc hopper --help`)"
+            ),
+        },
+    }
+}
+
+fn model_json(h: &Hopper) -> serde_json::Value {
+    let cfg = h.config();
+    let segs: Vec<_> = h
+        .segments()
+        .iter()
+        .zip(["foot", "lower_leg", "upper_leg"])
+        .map(|(s, name)| {
+            json!({"name": name, "length_m": s.length, "radius_m": s.radius, "mass_kg": s.mass,
+                   "inertia_kg_m2": s.inertia})
+        })
+        .collect();
+    json!({
+        "segments": segs,
+        "total_mass_kg": h.total_mass(),
+        "inertia_rule": "about each segment's centre; default m (3 r^2 + L^2) / 12 (solid cylinder of radius r, length L)",
+        "mass_rule": "default density * pi r^2 (L + r), density 1000 kg/m^3 (reproduces Table I)",
+        "friction": cfg.friction,
+        "joint_limits": cfg.joint_limits,
+        "sigma_m_per_s": cfg.sigma,
+        "sigma_meaning": "standard deviation of Gaussian noise on the velocity-level complementarity rows \
+                          (J v+ + gap/h) of the stochastic LCP; sigma * time_step is the equivalent gap smoothing",
+        "contact": "ground plane z = 0 against both end spheres of every capsule (6 candidates); Coulomb friction \
+                    as the 2-D pyramid (exact cone); Anitescu-Potra impulse time stepping; Gaussian-smoothed \
+                    complementarity solved by Newton's method to 1e-12 m/s",
+        "time_step_s": cfg.time_step,
+        "substeps": cfg.substeps,
+        "gravity_m_per_s2": cfg.gravity,
+        "integrator": cfg.integrator,
+        "integrator_meaning": cfg.integrator.describe(),
+        "torque_limit_n_m": cfg.torque_limit,
+        "penetration_tolerance_m": hop::PENETRATION_TOLERANCE,
+        "state_layout": hop::STATE_LAYOUT,
+        "control_layout": hop::CONTROL_LAYOUT,
+        "reference_point": "the centre of the foot's lower end sphere; angles: rotation about +y, \
+                            segment direction (sin phi, cos phi) in (x, z); all zero = standing straight up",
+    })
+}
+
+fn model(a: &ModelArgs) -> Result<()> {
+    let h = a.source.hopper()?;
+    println!("{}", serde_json::to_string_pretty(&model_json(&h))?);
+    Ok(())
+}
+
+fn parse_vec<const N: usize>(v: &serde_json::Value, key: &str) -> Result<Vector<N>> {
+    let arr = v
+        .get(key)
+        .ok_or_else(|| anyhow!("missing key `{key}`"))?
+        .as_array()
+        .ok_or_else(|| anyhow!("`{key}` must be an array of {N} numbers"))?;
+    if arr.len() != N {
+        bail!("`{key}` must have {N} numbers, got {}", arr.len());
+    }
+    let mut out = Vector::<N>::zeros();
+    for (i, e) in arr.iter().enumerate() {
+        let x = e
+            .as_f64()
+            .ok_or_else(|| anyhow!("`{key}[{i}]` is not a number"))?;
+        if !x.is_finite() {
+            bail!("`{key}[{i}]` is not finite");
+        }
+        out[i] = x;
+    }
+    Ok(out)
+}
+
+fn step(a: &StepArgs) -> Result<()> {
+    let mut h = a.source.hopper()?;
+    if a.no_contact {
+        h = h.without_contact();
+    }
+    let stdin = std::io::stdin();
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    for (n, line) in stdin.lock().lines().enumerate() {
+        let lineno = n + 1;
+        let line = line.with_context(|| format!("reading stdin line {lineno}"))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let parsed = (|| -> Result<(Vector<NX>, Vector<NU>)> {
+            let v: serde_json::Value = serde_json::from_str(&line).context("invalid JSON")?;
+            if !v.is_object() {
+                bail!("expected an object {{\"state\": [...], \"control\": [...]}}");
+            }
+            Ok((parse_vec::<NX>(&v, "state")?, parse_vec::<NU>(&v, "control")?))
+        })();
+        let (x, u) = parsed.with_context(|| format!("stdin line {lineno}"))?;
+        h.check_state(&x, "state")
+            .with_context(|| format!("stdin line {lineno}"))?;
+        let next = h.step(&x, &u);
+        if !next.iter().all(|v| v.is_finite()) {
+            bail!("stdin line {lineno}: the step produced a non-finite state");
+        }
+        let next: Vec<f64> = next.iter().copied().collect();
+        writeln!(out, "{}", json!({ "next_state": next }))?;
+        out.flush()?;
+    }
+    Ok(())
+}
+
+/// The benchmark state: mid-stance, foot sphere on the ground and moving forward and down,
+/// legs bent, so that the two lower spheres' contact rows are in the solve.
+pub fn bench_state() -> Vector<NX> {
+    Vector::<NX>::from_column_slice(&[0.0, 0.068, 0.25, -0.5, 0.45, 0.6, -0.4, -0.8, 1.2, -0.5])
+}
+
+fn median_per_call(mut f: impl FnMut(), a: &HopperBenchArgs) -> (f64, f64, f64) {
+    for _ in 0..a.warmup {
+        f();
+    }
+    let mut per = Vec::with_capacity(a.repeats);
+    for _ in 0..a.repeats.max(1) {
+        let t0 = Instant::now();
+        for _ in 0..a.block.max(1) {
+            f();
+        }
+        per.push(t0.elapsed().as_secs_f64() / a.block.max(1) as f64);
+    }
+    per.sort_by(f64::total_cmp);
+    let q = |p: f64| per[((per.len() - 1) as f64 * p).round() as usize];
+    (q(0.5), q(0.1), q(0.9))
+}
+
+/// The second benchmark state: lying on the ground at rest, every end sphere in contact (the
+/// largest contact problem, 12 rows).
+pub fn bench_state_lying() -> Vector<NX> {
+    Vector::<NX>::from_column_slice(&[0.0, 0.0839, 1.5684, 0.0205, 0.0040, 0.0, 0.0, 0.0, 0.0, 0.0])
+}
+
+struct Timing {
+    step: (f64, f64, f64),
+    jac: (f64, f64, f64),
+    in_contact: Vec<usize>,
+    iterations: usize,
+}
+
+fn time_state(h: &Hopper, x: &Vector<NX>, u: &Vector<NU>, a: &HopperBenchArgs) -> Result<Timing> {
+    let report = h.step_report(x, u);
+    let in_contact: Vec<usize> = report
+        .impulses
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.normal > 1e-6)
+        .map(|(i, _)| i)
+        .collect();
+    if in_contact.is_empty() {
+        bail!("benchmark state is not in ground contact for this model");
+    }
+    let step = median_per_call(
+        || {
+            std::hint::black_box(h.step(std::hint::black_box(x), std::hint::black_box(u)));
+        },
+        a,
+    );
+    let jac = median_per_call(
+        || {
+            std::hint::black_box(h.linearize(std::hint::black_box(x), std::hint::black_box(u)));
+        },
+        a,
+    );
+    Ok(Timing {
+        step,
+        jac,
+        in_contact,
+        iterations: report.iterations,
+    })
+}
+
+/// Run the hopper benchmark: median wall time of one `step` and of one `linearize` (`f_x`
+/// and `f_u` together, including the step) over `repeats` blocks after warm-up, on one thread,
+/// in ground contact ([`bench_state`]; [`bench_state_lying`] reported alongside).
+pub fn bench(a: &HopperBenchArgs) -> Result<()> {
+    let h = a.source.hopper()?;
+    let x = bench_state();
+    let u = Vector::<NU>::new(10.0, -5.0);
+    let t = time_state(&h, &x, &u, a)?;
+    let xl = bench_state_lying();
+    let ul = Vector::<NU>::zeros();
+    let tl = time_state(&h, &xl, &ul, a)?;
+    let v = json!({
+        "benchmark": "hopper",
+        "step_seconds": t.step.0,
+        "step_seconds_p10_p90": [t.step.1, t.step.2],
+        "jacobian_seconds": t.jac.0,
+        "jacobian_seconds_p10_p90": [t.jac.1, t.jac.2],
+        "jacobian_includes": "next state, f_x and f_u (exact)",
+        "state": x.iter().copied().collect::<Vec<f64>>(),
+        "control": [u[0], u[1]],
+        "state_description": "mid-stance: foot's lower sphere 2 mm into the ground moving at (0.6, -0.4) m/s, legs bent",
+        "spheres_in_contact": t.in_contact,
+        "newton_iterations": t.iterations,
+        "lying": {
+            "step_seconds": tl.step.0,
+            "jacobian_seconds": tl.jac.0,
+            "state": xl.iter().copied().collect::<Vec<f64>>(),
+            "control": [0.0, 0.0],
+            "state_description": "lying at rest on the ground, all six end spheres in the contact solve",
+            "spheres_in_contact": tl.in_contact,
+            "newton_iterations": tl.iterations,
+        },
+        "time_step_s": h.time_step(),
+        "substeps": h.config().substeps,
+        "sigma": h.config().sigma,
+        "repeats": a.repeats,
+        "block": a.block,
+        "warmup": a.warmup,
+        "threads": 1,
+    });
+    println!("{}", serde_json::to_string_pretty(&v)?);
+    Ok(())
+}
+
+fn draw(a: &DrawArgs) -> Result<()> {
+    let traj = Trajectory::from_file(&a.trajectory)?;
+    let cfg = match &traj.config {
+        Some(c) => c.clone(),
+        None => a.source.config()?,
+    };
+    let h = Hopper::new(cfg)?;
+    let states = traj.state_vectors();
+    let figs =
+        ihmpc_paper::plot::hopper::draw_trajectory(&h, &states, traj.time_step, &a.out, a.frames, a.gif_stride)?;
+    println!(
+        "{}",
+        json!({"png": figs.png, "svg": figs.svg, "gif": figs.gif, "states": states.len()})
+    );
+    Ok(())
+}
+
+fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
+    use ihmpc_paper::experiments::hopper_pipeline::{self as hp, PipelineConfig};
+    let mut config: PipelineConfig = match &a.settings {
+        Some(p) => {
+            let text = ihmpc::io::read_to_string(p)?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: invalid pipeline settings", p.display()))?
+        }
+        None => PipelineConfig::default(),
+    };
+    if let Some(t) = a.trials {
+        config.recovery_trials = t;
+    }
+    if let Some(s) = a.seed {
+        config.seed = s;
+    }
+    if let Some(h) = a.horizon {
+        config.horizon = h;
+    }
+    a.task.apply(&mut config.gait);
+    config.figures &= !a.no_figures;
+    config.restart_every_step &= !a.no_restarts;
+    config.progress &= !a.quiet;
+    config.validate().context("invalid pipeline settings")?;
+    let s = hp::run(&config, out).context("hopper pipeline failed")?;
+    let brief = json!({
+        "cycle": {"mean_speed": s.cycle.mean_speed, "average_cost": s.cycle.average_cost,
+                  "max_dynamics_residual": s.cycle.max_dynamics_residual},
+        "offline_seconds": s.offline_seconds,
+        "ihmpc": {"mean_speed": s.ihmpc.mean_speed, "mpc_step_seconds_median": s.ihmpc.mpc_step_seconds_median,
+                  "mean_iterations": s.ihmpc.mean_iterations, "success": s.ihmpc.outcome.success},
+        "recovery": {"horizon": s.recovery.horizon, "trials": s.recovery.trials, "success_rate": s.recovery.success_rate,
+                     "by_kind": s.recovery.by_kind,
+                     "other_horizons": s.recovery.other_horizons.iter()
+                         .map(|(h, r)| (h.clone(), r.all.clone())).collect::<std::collections::BTreeMap<_, _>>()},
+        "pushes": s.pushes,
+        "model_error": {"success": s.model_error.success, "strict_success": s.model_error.strict_success,
+                        "mean_speed": s.model_error.mean_speed,
+                        "recovery": s.model_error.recovery, "recovery_strict": s.model_error.recovery_strict,
+                        "sweep": s.model_error.sweep},
+        "plain_mpc": {"success_rate": s.plain_mpc.success_rate, "ihmpc_success_rate": s.plain_mpc.ihmpc_success_rate,
+                      "shortest_horizon_that_hops": s.plain_mpc.shortest_horizon_that_hops},
+        "seconds": s.seconds,
+    });
+    println!("{}", serde_json::to_string_pretty(&brief)?);
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn run_one(a: &RunArgs) -> Result<()> {
+    use ihmpc_paper::experiments::hopper_pipeline as hp;
+    use ihmpc_paper::experiments::hopper_trials::{Controller, Criterion, Offline};
+    let text = ihmpc::io::read_to_string(&a.init)?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: invalid JSON", a.init.display()))?;
+    if !v.is_object() {
+        bail!(
+            "{}: expected an object {{\"state\": [10 numbers]}}",
+            a.init.display()
+        );
+    }
+    let start = parse_vec::<NX>(&v, "state").with_context(|| a.init.display().to_string())?;
+    if !(a.seconds.is_finite() && a.seconds > 0.0) {
+        bail!("--seconds must be positive and finite, got {}", a.seconds);
+    }
+    check_horizon(a.horizon)?;
+    if a.gif_stride == 0 {
+        bail!("--gif-stride must be at least 1");
+    }
+    let mut plant_config = match &a.plant_config {
+        Some(p) => HopperConfig::from_file(p).context("--plant-config")?,
+        None => HopperConfig::default(),
+    };
+    if let Some(t) = a.task.torque_limit {
+        plant_config.torque_limit = t;
+    }
+    let plant = Hopper::new(plant_config).context("--plant-config")?;
+    plant.check_state(&start, "state").with_context(|| a.init.display().to_string())?;
+    let mut gait_config = ihmpc_paper::experiments::hopper::GaitConfig::default();
+    a.task.apply(&mut gait_config);
+    let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
+    if (plant.time_step() - gait.hopper.time_step()).abs() > 1e-15 {
+        bail!(
+            "--plant-config: time_step {} differs from the planner's {}",
+            plant.time_step(),
+            gait.hopper.time_step()
+        );
+    }
+    let controller = match a.controller {
+        ControllerArg::Ihmpc => Controller::Ihmpc,
+        ControllerArg::Mpc => Controller::Mpc,
+    };
+    let off = Offline {
+        gait: &gait,
+        value: &fit.value,
+        restart_every_step: !a.no_restarts,
+    };
+    let steps = ((a.seconds / plant.time_step()).round() as usize).max(1);
+    let criterion = Criterion::for_gait(&gait);
+    let (run, outcome) = off.trial(&plant, controller, a.horizon, &start, steps, &[], &criterion)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let traj =
+        Trajectory::new(plant.time_step(), &run.states, Some(&run.controls)).with_config(plant.config());
+    ihmpc::io::write_json(&a.out.join("trajectory.json"), &traj)?;
+    let report = json!({
+        "success": outcome.success,
+        "mean_speed": outcome.mean_speed,
+        "outcome": outcome,
+        "criterion": criterion,
+        "controller": format!("{:?}", a.controller).to_lowercase(),
+        "horizon": a.horizon,
+        "restart_every_step": !a.no_restarts,
+        "torque_limit": plant.config().torque_limit,
+        "target_speed": gait.cost.target_speed,
+        "gait_speed": gait_config.gait_speed,
+        "seconds": a.seconds,
+        "cycle_mean_speed": gait.summary.mean_speed,
+    });
+    ihmpc::io::write_json(&a.out.join("outcome.json"), &report)?;
+    if !a.no_figures {
+        ihmpc_paper::plot::hopper::draw_trajectory(
+            &plant,
+            &run.states,
+            plant.time_step(),
+            &a.out,
+            8,
+            a.gif_stride,
+        )?;
+    }
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
+
+fn live(a: &LiveArgs) -> Result<()> {
+    use crate::live::hopper::{self as lh, HopperLive, LiveOptions};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    check_horizon(a.horizon)?;
+    let exit_after = match a.exit_after {
+        None => None,
+        Some(t) => Some(
+            std::time::Duration::try_from_secs_f64(t)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .and_then(|d| Instant::now().checked_add(d).map(|_| d))
+                .ok_or_else(|| anyhow!("--exit-after must be a positive number of seconds, got {t}"))?,
+        ),
+    };
+    let plant_config = match &a.plant_config {
+        Some(p) => Some(HopperConfig::from_file(p).context("--plant-config")?),
+        None => None,
+    };
+    let listener = std::net::TcpListener::bind((a.host.as_str(), a.port))
+        .with_context(|| format!("--host/--port: cannot listen on {}:{}", a.host, a.port))?;
+    let mut gait_config = ihmpc_paper::experiments::hopper::GaitConfig::default();
+    a.task.apply(&mut gait_config);
+    eprintln!("optimising the limit cycle and fitting the value function ...");
+    let (gait, fit) =
+        ihmpc_paper::experiments::hopper_pipeline::offline(&gait_config).context("offline stages failed")?;
+    let options = LiveOptions {
+        horizon: a.horizon,
+        restart_every_step: !a.no_restarts,
+        seed: a.seed,
+    };
+    let mut session = HopperLive::new(gait, &fit, options)?;
+    if let Some(cfg) = plant_config {
+        session.set_plant(cfg).context("--plant-config")?;
+    }
+    if a.paused {
+        session.set_clock(Some(true), None)?;
+    }
+    let addr = listener.local_addr().context("reading the listening address")?;
+    println!("live view: http://{addr}/");
+    std::io::stdout().flush()?;
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        if let Some(d) = exit_after {
+            let stop = &stop;
+            scope.spawn(move || {
+                let end = Instant::now() + d;
+                while !stop.load(Ordering::Relaxed) && Instant::now() < end {
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                stop.store(true, Ordering::Relaxed);
+            });
+        }
+        lh::serve(&listener, session, true, &stop).context("serving the live view")
+    })
+}
+
+fn check_horizon(h: usize) -> Result<()> {
+    if h == 0 || h > ihmpc::ddp::MAX_HORIZON {
+        bail!(
+            "--horizon must be between 1 and {} steps, got {h}",
+            ihmpc::ddp::MAX_HORIZON
+        );
+    }
+    Ok(())
+}

@@ -1,6 +1,0 @@
-//! Concrete models: each a [`crate::model::Dynamics`] with its costs.
-
-pub mod hopper;
-pub mod lqr;
-pub mod pendulum;
-pub mod point2d;
