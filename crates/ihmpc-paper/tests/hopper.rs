@@ -1,8 +1,7 @@
 //! Physical and numerical properties of the planar hopper (paper §VII-B).
 
-use ihmpc::model::fd::FiniteDifferences;
 use ihmpc::model::{Dynamics, Vector};
-use ihmpc_paper::systems::hopper::{Hopper, HopperConfig, JointLimits, NU, NX};
+use ihmpc_paper::systems::hopper::{Hopper, HopperConfig, Integrator, JointLimits, NU, NX, TorqueLimit};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 
@@ -58,48 +57,223 @@ fn flight_energy_converges_at_first_order() {
 }
 
 #[test]
-fn rigid_flight_follows_the_discrete_parabola_exactly() {
-    // With no angular velocity and no torque the chain translates rigidly, so the centre of
-    // mass follows semi-implicit Euler of constant gravity exactly.
-    let h = Hopper::paper().without_contact();
-    let x0 = state([0.3, 1.5, 0.4, -0.7, 0.9], [1.2, 3.0, 0.0, 0.0, 0.0]);
-    let (p0, v0) = h.com(&x0);
-    let dt = h.time_step();
-    let g = h.config().gravity;
-    let mut x = x0;
-    for n in 1..=40 {
-        x = h.step(&x, &Vector::<NU>::zeros());
-        let (p, v) = h.com(&x);
-        let nf = n as f64;
-        let zexp = p0[1] + nf * dt * v0[1] - g * dt * dt * nf * (nf + 1.0) / 2.0;
-        assert!((p[0] - (p0[0] + nf * dt * v0[0])).abs() < 1e-11);
-        assert!((p[1] - zexp).abs() < 1e-11, "step {n}: {} vs {zexp}", p[1]);
-        assert!((v[1] - (v0[1] - g * dt * nf)).abs() < 1e-11);
+fn the_centre_of_mass_follows_the_discrete_parabola_exactly_while_the_chain_spins() {
+    // In centre-of-mass coordinates the centre of mass is a free particle under gravity
+    // whatever the joints do: each substep h is semi-implicit Euler of constant gravity,
+    // z_N = z_0 + N h vz_0 - g h^2 N (N + 1) / 2 after N substeps, to round-off.
+    let mut rng = StdRng::seed_from_u64(3);
+    for substeps in [1usize, 10] {
+        let h = with(|c| c.substeps = substeps).without_contact();
+        let dt = h.time_step() / substeps as f64;
+        let g = h.config().gravity;
+        for _ in 0..5 {
+            let x0 = state(
+                [0.3, 1.5, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)],
+                std::array::from_fn(|_| rng.random_range(-40.0..40.0)),
+            );
+            let u = Vector::<NU>::new(rng.random_range(-200.0..200.0), rng.random_range(-200.0..200.0));
+            let (p0, v0) = h.com(&x0);
+            let mut x = x0;
+            for n in 1..=40 {
+                x = h.step(&x, &u);
+                let (p, v) = h.com(&x);
+                let nf = (n * substeps) as f64;
+                let zexp = p0[1] + nf * dt * v0[1] - g * dt * dt * nf * (nf + 1.0) / 2.0;
+                assert!((p[0] - (p0[0] + nf * dt * v0[0])).abs() < 1e-10, "x at step {n}");
+                assert!((p[1] - zexp).abs() < 1e-10, "step {n}: {} vs {zexp}", p[1]);
+                assert!((v[0] - v0[0]).abs() < 1e-10 && (v[1] - (v0[1] - g * dt * nf)).abs() < 1e-10);
+            }
+        }
     }
 }
 
-#[test]
-fn rotating_flight_com_converges_to_the_parabola() {
-    let x0 = state([0.0, 2.0, 0.3, -0.8, 0.6], [1.0, 2.0, 3.0, -4.0, 5.0]);
-    let mut errs = Vec::new();
-    for n in [1usize, 4, 16] {
-        let h = with(|c| c.substeps = n).without_contact();
-        let (p0, v0) = h.com(&x0);
-        let g = h.config().gravity;
-        let mut x = x0;
-        let mut err: f64 = 0.0;
-        for k in 1..=25 {
-            x = h.step(&x, &Vector::<NU>::zeros());
-            let t = k as f64 * h.time_step();
-            let (p, _) = h.com(&x);
-            let ex = p[0] - (p0[0] + v0[0] * t);
-            let ez = p[1] - (p0[1] + v0[1] * t - 0.5 * g * t * t);
-            err = err.max(ex.hypot(ez));
-        }
-        errs.push(err);
+/// Linear momentum `sum m_k v_k` and angular momentum about the centre of mass
+/// `sum m_k (r_k - r_c) x v_k + I_k omega_k`, from the state as written, by the documented
+/// layout's kinematics (each segment's centre at its midpoint; chain point `k + 1` is chain
+/// point `k` plus `L_k (sin phi_k, cos phi_k)`).
+fn momenta(h: &Hopper, x: &Vector<NX>) -> [f64; 3] {
+    let segs = h.segments();
+    let pts = h.points(x);
+    let phi = [x[2], x[2] + x[3], x[2] + x[3] + x[4]];
+    let w = [x[7], x[7] + x[8], x[7] + x[8] + x[9]];
+    let mut pv = [[x[5], x[6]]; 4];
+    for k in 0..3 {
+        let l = segs[k].length;
+        pv[k + 1] = [pv[k][0] + l * phi[k].cos() * w[k], pv[k][1] - l * phi[k].sin() * w[k]];
     }
-    println!("com error vs parabola for 1, 4, 16 substeps: {errs:?}");
-    assert!(errs[1] < errs[0] / 2.5 && errs[2] < errs[1] / 2.5, "{errs:?}");
+    let m: f64 = segs.iter().map(|s| s.mass).sum();
+    let (mut px, mut pz, mut cx, mut cz) = (0.0, 0.0, 0.0, 0.0);
+    let mut centre = [[0.0; 2]; 3];
+    let mut vel = [[0.0; 2]; 3];
+    for k in 0..3 {
+        centre[k] = [(pts[k][0] + pts[k + 1][0]) / 2.0, (pts[k][1] + pts[k + 1][1]) / 2.0];
+        vel[k] = [(pv[k][0] + pv[k + 1][0]) / 2.0, (pv[k][1] + pv[k + 1][1]) / 2.0];
+        px += segs[k].mass * vel[k][0];
+        pz += segs[k].mass * vel[k][1];
+        cx += segs[k].mass * centre[k][0] / m;
+        cz += segs[k].mass * centre[k][1] / m;
+    }
+    let mut l = 0.0;
+    for k in 0..3 {
+        let r = [centre[k][0] - cx, centre[k][1] - cz];
+        // Rotation about +y with (x, z) in the plane: L_y = z vx - x vz.
+        l += segs[k].mass * (r[1] * vel[k][0] - r[0] * vel[k][1]) + segs[k].inertia * w[k];
+    }
+    [px, pz, l]
+}
+
+#[test]
+fn flight_conserves_linear_and_angular_momentum_whatever_the_torques() {
+    // Random flight states with joint rates up to 60 rad/s and torques up to 2000 N m: per
+    // 20 ms step the linear momentum changes by exactly -m g h and the angular momentum about
+    // the centre of mass is constant, to 1e-8 relative, for the conserving integrator; the
+    // paper's semi-implicit Euler in joint coordinates breaks both by orders of magnitude.
+    let mut rng = StdRng::seed_from_u64(2011);
+    let conserving = with(|c| c.torque_limit = TorqueLimit::Unlimited).without_contact();
+    let euler = with(|c| {
+        c.torque_limit = TorqueLimit::Unlimited;
+        c.integrator = Integrator::Euler;
+        c.substeps = 1;
+    })
+    .without_contact();
+    let mut worst = [0.0f64; 2];
+    for _ in 0..500 {
+        let x = state(
+            [rng.random_range(-3.0..3.0), 5.0, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)],
+            std::array::from_fn(|_| rng.random_range(-60.0..60.0)),
+        );
+        let u = Vector::<NU>::new(rng.random_range(-2000.0..2000.0), rng.random_range(-2000.0..2000.0));
+        for (k, h) in [&conserving, &euler].into_iter().enumerate() {
+            let a = momenta(h, &x);
+            let b = momenta(h, &h.step(&x, &u));
+            let mgh = h.total_mass() * h.config().gravity * h.time_step();
+            let scale = a[0].hypot(a[1]).max(mgh);
+            let err = [
+                (b[0] - a[0]).abs() / scale,
+                (b[1] - a[1] + mgh).abs() / scale,
+                (b[2] - a[2]).abs() / a[2].abs().max(1.0),
+            ];
+            worst[k] = worst[k].max(err.into_iter().fold(0.0, f64::max));
+        }
+    }
+    println!("largest relative momentum error per step: conserving {:.2e}, Euler {:.2e}", worst[0], worst[1]);
+    assert!(worst[0] < 1e-8, "{worst:?}");
+    assert!(worst[1] > 1e-2, "{worst:?}");
+}
+
+/// The tumbling state of the 80 cm plant that gained 12 J in one step of the 20 ms model.
+fn twelve_joule_state() -> Vector<NX> {
+    Vector::<NX>::from_column_slice(&[
+        1.3940990770294395, 0.8246969952921268, 2.992762992897771, 3.6255947285904977, -3.232476270519767,
+        0.5248853868911352, 0.5910368456103239, 6.003061828558066, 14.161237162297382, -11.100332782806769,
+    ])
+}
+
+#[test]
+fn states_deep_in_the_ground_are_refused() {
+    let h = Hopper::paper();
+    let e = h
+        .check_state(&state([0.0, -0.6, 0.0, 0.0, 0.0], [0.0; 5]), "state")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("state") && e.contains("inside the ground"), "{e}");
+    // The 12 J state is 2.4 cm inside the ground of the 80 cm plant: refused too.
+    let long = with(|c| c.top_length = Some(0.8));
+    let x12 = twelve_joule_state();
+    assert!(long.clearance(&x12) < -0.02);
+    assert!(long.check_state(&x12, "state").is_err());
+    // Standing on the ground, or a little in it, is accepted; a NaN is not.
+    assert!(h.check_state(&state([0.0, 0.07, 0.0, 0.0, 0.0], [0.0; 5]), "state").is_ok());
+    assert!(h.check_state(&state([0.0, 0.06, 0.0, 0.0, 0.0], [0.0; 5]), "state").is_ok());
+    let e = h
+        .check_state(&state([0.0, f64::NAN, 0.0, 0.0, 0.0], [0.0; 5]), "state")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("state[1]"), "{e}");
+}
+
+/// Drop `x` with zero torque for `steps` control steps on `h`; the largest rise of the
+/// energy above its start (J).
+fn largest_energy_rise(h: &Hopper, x: &Vector<NX>, steps: usize) -> f64 {
+    let e0 = h.energy(x);
+    let mut x = *x;
+    let mut rise = f64::NEG_INFINITY;
+    for _ in 0..steps {
+        x = h.step(&x, &Vector::<NU>::zeros());
+        rise = rise.max(h.energy(&x) - e0);
+    }
+    rise
+}
+
+#[test]
+fn tumbling_drops_gain_no_energy_on_either_top_length() {
+    // Seeded tumbling drops from out of the contact's reach (lowest point 0.1-1 m up, every
+    // velocity up to 3 m/s or rad/s), with zero torque, 2 s each, on the nominal and the
+    // 80 cm plant: the energy never rises above its start by more than the integrator's error
+    // in flight, measured on the same states without ground.
+    let mut rng = StdRng::seed_from_u64(12);
+    for top in [0.5, 0.8] {
+        let h = with(|c| c.top_length = Some(top));
+        let mut worst: f64 = f64::NEG_INFINITY;
+        for _ in 0..20 {
+            let mut x = state(
+                [0.0, 0.0, rng.random_range(-3.2..3.2), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)],
+                std::array::from_fn(|_| rng.random_range(-3.0..3.0)),
+            );
+            x[1] += rng.random_range(0.1..1.0) - h.clearance(&x);
+            let rise = largest_energy_rise(&h, &x, 100);
+            let flight = largest_energy_rise(&h.clone().without_contact(), &x, 100).max(0.0);
+            worst = worst.max(rise - flight);
+            assert!(rise <= flight + 1e-6 * h.energy(&x).abs(), "top {top}: rose {rise} J (flight alone {flight} J)");
+        }
+        println!("top {top} m: largest energy rise beyond the flight integrator's {worst:.3e} J");
+    }
+    // The 12 J state, lifted out of the contact's reach, falls and tumbles without gaining.
+    let long = with(|c| c.top_length = Some(0.8));
+    let mut x12 = twelve_joule_state();
+    x12[1] += 0.1 - long.clearance(&x12);
+    let rise = largest_energy_rise(&long, &x12, 100);
+    let flight = largest_energy_rise(&long.clone().without_contact(), &x12, 100).max(0.0);
+    assert!(rise <= flight + 1e-6 * long.energy(&x12).abs(), "{rise} J vs {flight} J in flight");
+}
+
+#[test]
+fn the_soft_contact_converges_in_the_physics_step() {
+    // A tilted drop onto the ground, 0.5 s: the trajectories at 10, 20 and 40 substeps approach
+    // the one at 160 (the contact is a force law of the state, not of the step), and the rest
+    // gap does not drift with the step.
+    let x0 = state([0.0, 0.2, 0.3, -0.6, 0.5], [0.5, -1.0, 0.0, 0.0, 0.0]);
+    let run = |n: usize| {
+        let h = with(|c| c.substeps = n);
+        let mut x = x0;
+        let mut out = Vec::new();
+        for _ in 0..25 {
+            x = h.step(&x, &Vector::<NU>::zeros());
+            out.push(x);
+        }
+        out
+    };
+    let (a, b, c, d) = (run(10), run(20), run(40), run(160));
+    let dist = |p: &[Vector<NX>], q: &[Vector<NX>]| p.iter().zip(q).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    let errs = [dist(&a, &d), dist(&b, &d), dist(&c, &d)];
+    println!("distance to 160 substeps at 10, 20, 40: {errs:?}");
+    assert!(errs[1] < 0.7 * errs[0] && errs[2] < 0.7 * errs[1], "{errs:?}");
+    let rest = |n: usize| {
+        let h = with(|c| c.substeps = n);
+        let mut x = state([0.0, 0.08, 0.0, 0.0, 0.0], [0.0; 5]);
+        for _ in 0..100 {
+            x = h.step(&x, &Vector::<NU>::zeros());
+        }
+        (h.clearance(&x), x[6])
+    };
+    let (g10, v10) = rest(10);
+    let (g20, _) = rest(20);
+    let (g40, v40) = rest(40);
+    println!("upright rest gap {g10:.5} m (10 substeps), {g20:.5} (20), {g40:.5} (40); vz {v10:.1e}, {v40:.1e}");
+    // First order: each halving of the step halves the change.
+    let (d1, d2) = (g10 - g20, g20 - g40);
+    assert!(d1.abs() > 1e-6 && (d2 / d1 - 0.5).abs() < 0.2, "{g10} {g20} {g40}");
+    assert!(v10.abs() < 1e-6 && v40.abs() < 1e-6);
 }
 
 #[test]
@@ -193,13 +367,18 @@ fn energy_never_increases_with_zero_torque() {
 
 #[test]
 fn small_sigma_approaches_hard_contact() {
-    // Upright chain dropped straight down: hard contact stops it dead (zero rebound) with zero
-    // gap at rest.
+    // Impulse time stepping in one 20 ms step (the paper's model, no soft contact), upright
+    // chain dropped straight down: hard contact stops it dead (zero rebound) with zero gap at
+    // rest.
     let mut rest_gap = Vec::new();
     let mut rebound = Vec::new();
     let sigmas = [1.0, 0.5, 0.25, 0.1, 0.01];
     for sigma in sigmas {
-        let h = with(|c| c.sigma = sigma);
+        let h = with(|c| {
+            c.sigma = sigma;
+            c.contact_time_constant = 0.0;
+            c.substeps = 1;
+        });
         let mut x = state([0.0, 0.3, 0.0, 0.0, 0.0], [0.0; 5]);
         let mut vmax: f64 = 0.0;
         let mut touched = false;
@@ -234,18 +413,35 @@ fn small_sigma_approaches_hard_contact() {
     assert!(rest_gap[4].abs() < 1e-9 && rebound[4] < 1e-7);
 }
 
+/// The exact Jacobians against central differences, at the best of three difference steps
+/// (the truncation error of a stiff contact needs a small step, round-off a large one).
 fn check_jacobians(h: &Hopper, x: &Vector<NX>, u: &Vector<NU>, what: &str) {
     let lin = h.linearize(x, u);
-    let fd = FiniteDifferences(h).linearize(x, u);
-    assert_eq!(lin.next, h.step(x, u));
-    let ex = (lin.fx - fd.fx).amax();
-    let eu = (lin.fu - fd.fu).amax();
-    let sx = fd.fx.amax().max(1.0);
-    let su = fd.fu.amax().max(1.0);
-    assert!(
-        ex < 1e-5 * sx && eu < 1e-5 * su,
-        "{what}: |fx err| {ex:.2e} (scale {sx:.1}), |fu err| {eu:.2e}"
-    );
+    assert!((lin.next - h.step(x, u)).amax() < 1e-12 * (1.0 + lin.next.amax()));
+    let scale = lin.fx.amax().max(lin.fu.amax()).max(1.0);
+    let err = [1e-5, 1e-6, 1e-7]
+        .into_iter()
+        .map(|e| {
+            let mut worst: f64 = 0.0;
+            for c in 0..NX + NU {
+                let (mut xp, mut xm, mut up, mut um) = (*x, *x, *u, *u);
+                if c < NX {
+                    xp[c] += e;
+                    xm[c] -= e;
+                } else {
+                    up[c - NX] += e;
+                    um[c - NX] -= e;
+                }
+                let d = (h.step(&xp, &up) - h.step(&xm, &um)) / (2.0 * e);
+                for r in 0..NX {
+                    let a = if c < NX { lin.fx[(r, c)] } else { lin.fu[(r, c - NX)] };
+                    worst = worst.max((a - d[r]).abs());
+                }
+            }
+            worst
+        })
+        .fold(f64::INFINITY, f64::min);
+    assert!(err < 1e-6 * scale, "{what}: |jacobian err| {err:.2e} (scale {scale:.1})");
 }
 
 #[test]

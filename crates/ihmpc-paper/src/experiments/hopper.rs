@@ -80,7 +80,8 @@ pub struct GaitConfig {
     pub exact_derivatives: bool,
     /// Levenberg-Marquardt iterations per stage.
     pub max_iterations: usize,
-    /// Wall-clock budget of the optimisation (s).
+    /// Wall-clock budget of the optimisation (s); `None` (the default): the iteration limits
+    /// alone bound it, so that the gait does not depend on the machine's speed or load.
     pub max_seconds: Option<f64>,
 }
 
@@ -104,7 +105,7 @@ impl Default for GaitConfig {
             sigmas: vec![],
             exact_derivatives: false,
             max_iterations: 200,
-            max_seconds: Some(60.0),
+            max_seconds: None,
         }
     }
 }
@@ -826,15 +827,17 @@ where
 /// the gait in one iteration per step.
 pub const TERMINAL_HESSIAN_SCALE: f64 = 100.0;
 
-/// The hopper's IHMPC settings (§V, §VII-B): the paper's budgets (at most 5 iterations or
-/// 50 ms per step), an iLQR planner (the value models are iLQR fits, [`value_options`]), the
-/// terminal Hessians scaled by [`TERMINAL_HESSIAN_SCALE`], and every step started from the
+/// The hopper's IHMPC settings (§V, §VII-B): one warm-started DDP iteration per control step
+/// (the planner contract of MuJoCo MPC; the paper allows up to 5 iterations or 50 ms, and on the
+/// default physics more iterations neither hold the gait better nor recover more starts,
+/// docs/hopper-ihmpc.md), an iLQR planner (the value models are iLQR fits, [`value_options`]),
+/// the terminal Hessians scaled by [`TERMINAL_HESSIAN_SCALE`], and every step started from the
 /// cheapest of the shifted plan and the two cold-start guesses
-/// ([`IhmpcOptions::restart_every_step`]: on the 0.711 m/s gait of the uncalibrated cost,
-/// without it the hopper stays stuck sitting on the ground in 13 of 67 lying starts at
-/// horizon 10; on the default gait it makes no difference there, docs/hopper-ihmpc.md).
+/// ([`IhmpcOptions::restart_every_step`]: without it 16-22 of 30 recovery starts hop again
+/// instead of 30, docs/hopper-ihmpc.md).
 pub fn ihmpc_options(horizon: usize) -> IhmpcOptions<NU> {
     let mut o = IhmpcOptions::paper(horizon);
+    o.ddp.max_iterations = 1;
     o.ddp.second_order = false;
     o.terminal_hessian_scale = TERMINAL_HESSIAN_SCALE;
     o.restart_every_step = true;

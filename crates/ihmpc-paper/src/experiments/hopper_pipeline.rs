@@ -277,7 +277,9 @@ pub struct PhysicsRow {
     /// Largest deviation from ballistic motion of a step in flight (m/s per step,
     /// [`Outcome::max_ballistic_deviation`]).
     pub max_ballistic_deviation: f64,
-    /// Largest energy gain not paid by the torques of a step near the ground (J,
+    /// Largest energy error of a step in flight (J, [`Outcome::max_flight_energy_error`]).
+    pub max_flight_energy_error: f64,
+    /// Largest energy gain not paid by the torques of a step in contact (J,
     /// [`Outcome::max_contact_energy_gain`]).
     pub max_contact_energy_gain: f64,
 }
@@ -289,6 +291,7 @@ impl PhysicsRow {
             r.runs += 1;
             r.flight_steps += o.flight_steps;
             r.max_ballistic_deviation = r.max_ballistic_deviation.max(o.max_ballistic_deviation);
+            r.max_flight_energy_error = r.max_flight_energy_error.max(o.max_flight_energy_error);
             r.max_contact_energy_gain = r.max_contact_energy_gain.max(o.max_contact_energy_gain);
         }
         r
@@ -304,7 +307,10 @@ pub struct PhysicsSummary {
     pub planner: Stepping,
     /// Largest deviation from ballistic motion over every experiment (m/s per step).
     pub max_ballistic_deviation: f64,
-    /// Largest energy gain near the ground not paid by the torques, over every experiment (J).
+    /// Largest energy error of a step in flight over every experiment (J).
+    pub max_flight_energy_error: f64,
+    /// Largest energy gain of a step in contact not paid by the torques, over every
+    /// experiment (J).
     pub max_contact_energy_gain: f64,
     /// Per experiment.
     pub experiments: BTreeMap<String, PhysicsRow>,
@@ -918,6 +924,10 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         max_ballistic_deviation: experiments
             .values()
             .map(|r| r.max_ballistic_deviation)
+            .fold(0.0, f64::max),
+        max_flight_energy_error: experiments
+            .values()
+            .map(|r| r.max_flight_energy_error)
             .fold(0.0, f64::max),
         max_contact_energy_gain: experiments
             .values()

@@ -76,6 +76,9 @@ pub struct Run {
     pub failed_plans: usize,
     /// The step at which the plant state turned non-finite, if it did (the run stops there).
     pub diverged_at: Option<usize>,
+    /// The steps `t` at which a push acted (before `states[t]`): `states[t - 1] -> states[t]`
+    /// is then not a plant step alone.
+    pub pushed_at: Vec<usize>,
 }
 
 /// A velocity coordinate beyond this (m/s or rad/s) counts as a diverged simulation in
@@ -122,6 +125,9 @@ where
         for p in pushes.iter().filter(|p| p.step == t) {
             x[5] += p.dv[0];
             x[6] += p.dv[1];
+            if run.pushed_at.last() != Some(&t) {
+                run.pushed_at.push(t);
+            }
         }
         run.states.push(x);
         let clock = Instant::now();
@@ -295,15 +301,20 @@ pub struct Outcome {
     /// Step at which the plant diverged, if it did.
     pub diverged_at: Option<usize>,
     /// Largest deviation of the centre of mass from ballistic motion over the run's steps in
-    /// flight ([`crate::systems::hopper::StepAudit::ballistic_deviation`], m/s per step; 0 when
-    /// no step is in flight).
+    /// flight (steps with no contact row, [`crate::systems::hopper::StepAudit`], m/s per step;
+    /// 0 when no step is in flight).
     #[serde(default)]
     pub max_ballistic_deviation: f64,
-    /// Steps in flight (every capsule above [`AIRBORNE_CLEARANCE`] before and after).
+    /// Steps in flight.
     #[serde(default)]
     pub flight_steps: usize,
-    /// Largest energy gain not paid by the torques over the run's steps with a capsule near
-    /// the ground ([`crate::systems::hopper::StepAudit::energy_gain`], J; 0 when there is none).
+    /// Largest change of the mechanical energy over a step in flight not paid by the hinge
+    /// torques, `|E(t+1) - E(t) - W(t)|` (J): the integrator's error, zero for exact flight.
+    #[serde(default)]
+    pub max_flight_energy_error: f64,
+    /// Largest energy gain over a step with contact not paid by the hinge torques,
+    /// `E(t+1) - E(t) - W(t)` (J; 0 when every such step lost energy): what a soft contact
+    /// gives back of the energy it stored, plus the integrator's error of that step.
     #[serde(default)]
     pub max_contact_energy_gain: f64,
 }
@@ -369,16 +380,23 @@ pub fn judge(
             v.iter().sum::<f64>() / v.len() as f64
         }
     };
-    let (mut flight_steps, mut max_dev, mut max_gain) = (0, 0.0f64, 0.0f64);
+    let (mut flight_steps, mut max_dev, mut flight_error, mut max_gain) = (0, 0.0f64, 0.0f64, 0.0f64);
     for (t, u) in run.controls.iter().enumerate() {
-        if let Some(next) = run.states.get(t + 1) {
-            let a = plant.audit_step(&run.states[t], u, next, AIRBORNE_CLEARANCE);
-            if a.airborne {
-                flight_steps += 1;
-                max_dev = max_dev.max(a.ballistic_deviation);
-            } else {
-                max_gain = max_gain.max(a.energy_gain);
-            }
+        let Some(next) = run.states.get(t + 1) else {
+            break;
+        };
+        if run.pushed_at.contains(&(t + 1)) {
+            continue;
+        }
+        let x = &run.states[t];
+        let a = plant.audit_step(x, u, next);
+        let gain = plant.energy(next) - plant.energy(x) - a.work;
+        if a.in_contact {
+            max_gain = max_gain.max(gain);
+        } else {
+            flight_steps += 1;
+            max_dev = max_dev.max(a.ballistic_deviation);
+            flight_error = flight_error.max(gain.abs());
         }
     }
     let mut outcome = Outcome {
@@ -402,6 +420,7 @@ pub fn judge(
         diverged_at: run.diverged_at,
         max_ballistic_deviation: max_dev,
         flight_steps,
+        max_flight_energy_error: flight_error,
         max_contact_energy_gain: max_gain,
     };
     outcome.reason = criterion.reason(&outcome);

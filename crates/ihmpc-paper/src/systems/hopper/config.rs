@@ -57,13 +57,29 @@ pub struct HopperConfig {
     /// (docs/hopper-ihmpc.md, "Friction and the gait family").
     #[serde(default = "default_friction")]
     pub friction: f64,
-    /// Contact smoothing `sigma` (m/s) at the control step: standard deviation of the Gaussian
-    /// noise on the velocity-level complementarity rows of the stochastic LCP (paper §VII-B:
-    /// sigma = 1). A substep of length `h` uses `sigma h / time_step`, so that the noise keeps
-    /// its size relative to the impulses of one step (`sigma / (g h)` fixed) and the contact
-    /// tends to rigid contact as the substeps shrink.
+    /// Contact smoothing `sigma` (m/s): standard deviation of the Gaussian noise on the
+    /// velocity-level complementarity rows of the stochastic LCP (paper §VII-B: sigma = 1). With
+    /// a soft contact ([`HopperConfig::contact_time_constant`]) it smooths the rows' velocity
+    /// `gap / tau + ...` whatever the step, so the contact is smoothed over about `sigma tau`
+    /// of gap; with impulse time stepping a substep of length `h` uses `sigma h / time_step`
+    /// (the noise keeps its size relative to one substep's impulses, `sigma / (g h)` fixed).
     #[serde(default = "default_sigma")]
     pub sigma: f64,
+    /// Time constant `tau` (s) of the soft contact: each friction-cone row asks that the
+    /// contact close no faster than `gap / tau + contact_damping v_n`, and its impulse over a
+    /// substep `h < tau` is `h / tau` of the impulse of one step of length `tau` (the rows'
+    /// coupling aside). The contact is then a force law of the state that does not depend on
+    /// the physics step: at a contact of effective mass `m` a spring `m / tau^2` and a damper
+    /// `contact_damping m / tau` (critically damped at `contact_damping = 2`), the soft contact
+    /// of MuJoCo's `solref = (tau, 1)`, smoothed by `sigma`. Default 10 ms. 0: impulse time
+    /// stepping at each substep (rigid contact as the substeps shrink; the paper's model at
+    /// one 20 ms step).
+    #[serde(default = "default_contact_time_constant")]
+    pub contact_time_constant: f64,
+    /// Damping `beta` of the normal rows of the soft contact (dimensionless; default 2,
+    /// critical).
+    #[serde(default = "default_contact_damping")]
+    pub contact_damping: f64,
     /// Density for segments whose mass is not given (kg/m^3).
     #[serde(default = "default_density")]
     pub density: f64,
@@ -111,9 +127,16 @@ impl Integrator {
     }
 }
 
+/// Time constant of the default soft contact (s, [`HopperConfig::contact_time_constant`]).
+pub const DEFAULT_CONTACT_TIME_CONSTANT: f64 = 0.01;
+
+/// Substeps per control step of the planners' model ([`HopperConfig::planner`]): 6.7 ms steps,
+/// fine enough for the 10 ms contact.
+pub const PLANNER_SUBSTEPS: usize = 3;
+
 /// Substeps per control step of the default model: 2 ms physics steps under the paper's 20 ms
 /// control step, the physics step of MuJoCo's example models and of gymnasium's hopper.
-/// Planners may use fewer ([`HopperConfig::planner`]).
+/// Planners use fewer ([`HopperConfig::planner`]).
 pub const PLANT_SUBSTEPS: usize = 10;
 
 /// The default limit on both hinge torques (N m): the actuators of gymnasium's MuJoCo hopper
@@ -291,6 +314,12 @@ fn default_friction() -> f64 {
 fn default_sigma() -> f64 {
     1.0
 }
+fn default_contact_time_constant() -> f64 {
+    DEFAULT_CONTACT_TIME_CONSTANT
+}
+fn default_contact_damping() -> f64 {
+    2.0
+}
 fn default_density() -> f64 {
     DEFAULT_DENSITY
 }
@@ -317,6 +346,8 @@ impl Default for HopperConfig {
             gravity: default_gravity(),
             friction: default_friction(),
             sigma: default_sigma(),
+            contact_time_constant: default_contact_time_constant(),
+            contact_damping: default_contact_damping(),
             density: default_density(),
             top_length: None,
             segments: default_segments(),
@@ -349,11 +380,17 @@ fn positive(field: &str, v: f64) -> Result<f64> {
 }
 
 impl HopperConfig {
-    /// The planners' model of the default hopper: the same physics in one step of the paper's
-    /// 20 ms (`substeps = 1`), cheaper to differentiate; the plant keeps [`PLANT_SUBSTEPS`].
+    /// Whether the contact is soft (a positive [`HopperConfig::contact_time_constant`]) rather
+    /// than impulse time stepping.
+    pub fn soft_contact(&self) -> bool {
+        self.contact_time_constant > 0.0
+    }
+
+    /// The planners' model of the default hopper: the same physics in [`PLANNER_SUBSTEPS`]
+    /// substeps, cheaper to differentiate; the plant keeps [`PLANT_SUBSTEPS`].
     pub fn planner() -> Self {
         HopperConfig {
-            substeps: 1,
+            substeps: PLANNER_SUBSTEPS,
             ..HopperConfig::default()
         }
     }
@@ -391,6 +428,18 @@ impl HopperConfig {
         positive("friction", self.friction)?;
         positive("sigma", self.sigma)?;
         positive("density", self.density)?;
+        if !(self.contact_time_constant.is_finite() && self.contact_time_constant >= 0.0) {
+            return Err(Error::invalid(
+                "contact_time_constant",
+                format!("must be finite and non-negative (0: impulse time stepping), got {}", self.contact_time_constant),
+            ));
+        }
+        if !(self.contact_damping.is_finite() && self.contact_damping >= 0.0) {
+            return Err(Error::invalid(
+                "contact_damping",
+                format!("must be finite and non-negative, got {}", self.contact_damping),
+            ));
+        }
 
         if let Some(t) = self.top_length {
             positive("top_length", t)?;

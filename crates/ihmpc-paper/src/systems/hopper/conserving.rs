@@ -47,8 +47,7 @@
 
 use super::config::JointLimits;
 use super::dynamics::{self, NC, NQ, Params, SPHERES};
-use nalgebra::SVector;
-use num_dual::{Derivative, DualNum, DualSVec64};
+use num_dual::{DualNum, DualSVec64};
 
 /// Newton iterations of the implicit kick at most (it converges in 2-4).
 const KICK_ITERATIONS: usize = 20;
@@ -301,8 +300,9 @@ impl Chain {
     /// The hinge momenta after a kick of length `h` from the angle momenta `p0 = (L, P_1, P_2)`:
     /// the root of `r(p) = p - p0_hinges - h tau(theta, M'^-1 (L, p))` (`tau`: `dT/dtheta` of
     /// the hinges, the torques `u` and the hinge limits at the kicked velocities), by Newton's
-    /// method on the reals from the explicit kick; for dual numbers, one Newton correction at
-    /// the root gives its derivatives (implicit-function theorem).
+    /// method on the reals from the explicit kick, with the analytic Jacobian
+    /// [`Chain::kick_jacobian`]; for dual numbers, one Newton correction at the root gives its
+    /// derivatives (implicit-function theorem).
     fn kick<D: Scalar>(
         &self,
         theta: &[D; 3],
@@ -312,21 +312,15 @@ impl Chain {
         u: &[D; 2],
         h: f64,
     ) -> [D; 2] {
-        type E = DualSVec64<2>;
-        let c = |d: &D| E::from(d.re());
-        let (te, re, me) = (theta.map(|v| c(&v)), rel.map(|(a, b)| (c(&a), c(&b))), chol.map(|r| r.map(|v| c(&v))));
-        let (pe, ue) = (p0.map(|v| c(&v)), u.map(|v| c(&v)));
-        let explicit = self.kick_residual(&te, &re, &me, &pe, &ue, &[pe[1], pe[2]], h);
-        let mut p = [pe[1].re - explicit[0].re, pe[2].re - explicit[1].re];
+        let (th, rl, ch) = (theta.map(|v| v.re()), rel.map(|(a, b)| (a.re(), b.re())), chol.map(|r| r.map(|v| v.re())));
+        let (pr, ur) = (p0.map(|v| v.re()), u.map(|v| v.re()));
+        let explicit = self.kick_residual(&th, &rl, &ch, &pr, &ur, &[pr[1], pr[2]], h);
+        let mut p = [pr[1] - explicit[0], pr[2] - explicit[1]];
         let mut jac = [[1.0, 0.0], [0.0, 1.0]];
         for _ in 0..KICK_ITERATIONS {
-            let var = |v: f64, i: usize| E::new(v, Derivative::some(SVector::<f64, 2>::ith(i, 1.0)));
-            let r = self.kick_residual(&te, &re, &me, &pe, &ue, &[var(p[0], 0), var(p[1], 1)], h);
-            for (row, ri) in jac.iter_mut().zip(&r) {
-                let g = ri.eps.unwrap_generic(nalgebra::Const::<2>, nalgebra::U1);
-                *row = [g[0], g[1]];
-            }
-            let step = solve2(&jac, &[r[0].re, r[1].re]);
+            let r = self.kick_residual(&th, &rl, &ch, &pr, &ur, &p, h);
+            jac = self.kick_jacobian(&th, &rl, &ch, &[pr[0], p[0], p[1]], h);
+            let step = solve2(&jac, &r);
             p = [p[0] - step[0], p[1] - step[1]];
             if step[0].abs().max(step[1].abs()) <= 1e-14 * (1.0 + p[0].abs().max(p[1].abs())) {
                 break;
@@ -339,6 +333,47 @@ impl Chain {
             out = [out[0] - t[0], out[1] - t[1]];
         }
         out
+    }
+
+    /// `dr/dp` of the kick's residual at the angle momenta `pa = (L, p)`:
+    /// `I - h (dtau/dthetadot) M'^-1[:, 1..3]`, `tau` bilinear in the absolute rates
+    /// `omega = T thetadot` (plus the hinge limits' damping).
+    fn kick_jacobian(&self, theta: &[f64; 3], rel: &Relative<f64>, chol: &[[f64; 3]; 3], pa: &[f64; 3], h: f64) -> [[f64; 2]; 2] {
+        let td = self.angle_rates(chol, pa);
+        let w = [td[0], td[0] + td[1], td[0] + td[1] + td[2]];
+        let b = &self.b;
+        let (c01, c12, c02) = (b[0][1] * rel[0].0, b[1][2] * rel[1].0, b[0][2] * rel[2].0);
+        // d(p01, p12, p02) / d omega.
+        let d01 = [c01 * w[1], c01 * w[0], 0.0];
+        let d12 = [0.0, c12 * w[2], c12 * w[1]];
+        let d02 = [c02 * w[2], 0.0, c02 * w[0]];
+        // tau_1 = p01 + p02, tau_2 = p12 + p02; d omega_j / d thetadot_a = [a <= j].
+        let mut dtau = [[0.0; 3]; 2];
+        for a in 0..3 {
+            for j in a..3 {
+                dtau[0][a] += d01[j] + d02[j];
+                dtau[1][a] += d12[j] + d02[j];
+            }
+        }
+        if let Some(l) = &self.limits {
+            for (k, range) in [l.ankle, l.knee].into_iter().enumerate() {
+                let q = theta[1 + k];
+                let (_, _, act) = dynamics::overshoot(q, range[0], range[1], l.width);
+                dtau[k][1 + k] -= l.damping * act;
+            }
+        }
+        let cols = [
+            self.angle_rates(chol, &[0.0, 1.0, 0.0]),
+            self.angle_rates(chol, &[0.0, 0.0, 1.0]),
+        ];
+        let mut jac = [[0.0; 2]; 2];
+        for r in 0..2 {
+            for c in 0..2 {
+                let d: f64 = (0..3).map(|a| dtau[r][a] * cols[c][a]).sum();
+                jac[r][c] = f64::from(u8::from(r == c)) - h * d;
+            }
+        }
+        jac
     }
 
     /// The kick's residual `r(p)` of [`Chain::kick`].

@@ -164,6 +164,11 @@ pub struct Problem {
     pub c: SVector<f64, MAX_ROWS>,
     /// Noise standard deviation (m/s).
     pub sigma: f64,
+    /// Time-scale factor `kappa = tau / h >= 1` of a contact whose time constant `tau` exceeds
+    /// the step `h`: the rows solve `kappa c_e s_e = S(-(b_e + (A s)_e - c_e s_e))`, so that an
+    /// impulse well below the rows' coupling is `h / tau` of the impulse of one step of length
+    /// `tau`: a force that does not depend on the step. 1: the impulse of one step.
+    pub kappa: f64,
 }
 
 /// The converged solution.
@@ -198,14 +203,15 @@ impl Problem {
         let mut barrier = 0.0;
         for e in 0..m {
             let ce = self.c[e];
+            let kc = self.kappa * ce;
             let t = x[e] / sg;
             let pdf = normal_pdf(t);
             let c = normal_cdf(t);
             let ramp = smooth_ramp_from(x[e], sg, pdf, c);
             let integral = 0.5 * ((x[e] * x[e] + sg * sg) * c + x[e] * sg * pdf);
-            s[e] = ramp / ce;
+            s[e] = ramp / kc;
             cdf[e] = c;
-            barrier += (x[e] * ramp - integral - 0.5 * ramp * ramp) / ce;
+            barrier += (x[e] * ramp - integral) / kc - 0.5 * ramp * ramp / (kc * self.kappa);
         }
         let mut f = SVector::<f64, MAX_ROWS>::zeros();
         let mut g = barrier;
@@ -224,7 +230,7 @@ impl Problem {
         Eval { s, cdf, f, g, fmax }
     }
 
-    /// Cholesky factor of `K = W H W` with `W = diag(sqrt(Phi / c))`, `H = d grad G / d s`:
+    /// Cholesky factor of `K = W H W` with `W = diag(sqrt(Phi / (kappa c)))`, `H = d grad G / d s`:
     /// writes `L` into the lower triangle of `l` (leading `m x m` block) and `W` into `w`;
     /// false if `K` is not numerically positive definite.
     pub fn factor_scaled_hessian(
@@ -235,11 +241,11 @@ impl Problem {
     ) -> bool {
         let m = self.m;
         for e in 0..m {
-            w[e] = (cdf[e].max(1e-300) / self.c[e]).sqrt();
+            w[e] = (cdf[e].max(1e-300) / (self.kappa * self.c[e])).sqrt();
         }
         for j in 0..m {
             let (aj, cj) = (self.a[(j, j)], self.c[j]);
-            l[(j, j)] = 1.0 + cdf[j] * ((1.0 + REGULARISATION) * aj - cj) / cj;
+            l[(j, j)] = 1.0 + cdf[j] * ((1.0 + REGULARISATION) * aj - cj) / (self.kappa * cj);
             for i in j + 1..m {
                 l[(i, j)] = w[i] * self.a[(i, j)] * w[j];
             }
@@ -373,7 +379,14 @@ mod tests {
             c[e] = ce;
             c[e + 1] = ce;
         }
-        Problem { m, a, b, c, sigma }
+        Problem {
+            m,
+            a,
+            b,
+            c,
+            sigma,
+            kappa: 1.0,
+        }
     }
 
     /// Minimise `G` one coordinate at a time (bisection on the monotone row equation): an
@@ -445,6 +458,7 @@ mod tests {
                 b: SVector::zeros(),
                 c: SVector::zeros(),
                 sigma,
+                kappa: 1.0,
             };
             for e in 0..2 {
                 p.a[(e, e)] = a;

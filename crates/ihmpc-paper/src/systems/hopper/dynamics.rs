@@ -51,7 +51,7 @@ impl Params {
 /// Overshoot of `theta` past `[lo, hi]` as `(r, R, a)`: the C1 ramp `r` (a parabola over the
 /// first `w` radians, then linear), its integral `R` and the smoothstep activation `a`, each
 /// signed so that `r > 0` above `hi` and `r < 0` below `lo` ([`JointLimits`]).
-fn overshoot<D: DualNum<Primitive = f64> + Copy>(theta: D, lo: f64, hi: f64, w: f64) -> (D, D, D) {
+pub fn overshoot<D: DualNum<Primitive = f64> + Copy>(theta: D, lo: f64, hi: f64, w: f64) -> (D, D, D) {
     let (p, sign) = if theta.re() > hi {
         (theta - hi, 1.0)
     } else if theta.re() < lo {

@@ -173,22 +173,27 @@ pub struct StepReport {
     pub residual: f64,
     /// Newton iterations summed over substeps.
     pub iterations: usize,
+    /// Whether any contact row took part in the step (a sphere within the contact's reach in
+    /// some substep); `false`: only gravity and the hinge torques acted.
+    pub in_contact: bool,
 }
 
-/// States more than this far inside the ground (m) are refused by [`Hopper::check_state`].
-pub const PENETRATION_TOLERANCE: f64 = 0.001;
+/// States more than this far inside the ground (m) are refused by [`Hopper::check_state`]:
+/// deeper than the soft contact compresses under hard landings (1-2 cm), and than the
+/// smoothing; a state further in would be pushed out by a contact that stored energy it never
+/// received.
+pub const PENETRATION_TOLERANCE: f64 = 0.02;
 
 /// What one step did to the quantities physics conserves ([`Hopper::audit_step`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct StepAudit {
-    /// Both states have every capsule above the airborne clearance: only gravity acts on the
-    /// centre of mass.
-    pub airborne: bool,
+    /// Whether a contact row took part ([`StepReport::in_contact`]); otherwise only gravity
+    /// acts on the centre of mass.
+    pub in_contact: bool,
     /// `|v_com(next) - v_com(x) - (0, -g h)|` (m/s): zero for ballistic motion.
     pub ballistic_deviation: f64,
-    /// Energy change not paid by the hinge torques, `E(next) - E(x) - u . (theta(next) -
-    /// theta(x))` over the hinges (J): at most zero when contact and integration add no energy.
-    pub energy_gain: f64,
+    /// The work of the hinge torques over the step (J, [`Hopper::torque_work`]).
+    pub work: f64,
 }
 
 /// The planar three-capsule hopper, a [`Dynamics<10, 2>`].
@@ -205,21 +210,24 @@ pub struct Hopper {
 }
 
 /// The two edge rows `J_n +/- mu J_t` of one sphere's friction cone and their velocities
-/// `b = gap / h +/- mu J_t qdot` (the free row velocities of the contact solve).
+/// `b = gap / tau + beta J_n qdot +/- mu J_t qdot` (the free row velocities of the contact
+/// solve; `tau` the substep and `beta = 0` for impulse time stepping).
 fn edge_rows<D: Scalar>(
     row: &conserving::SphereRow<D>,
     qdot: &[D; NQ],
     mu: f64,
-    h: f64,
+    tau: f64,
+    beta: f64,
 ) -> ([[D; NQ]; 2], [D; 2]) {
-    let mut vt = D::zero();
+    let (mut vn, mut vt) = (D::zero(), D::zero());
     for i in 0..NQ {
+        vn += row.jn[i] * qdot[i];
         vt += row.jt[i] * qdot[i];
     }
     let edge = |sgn: f64| -> ([D; NQ], D) {
         (
             std::array::from_fn(|i| row.jn[i] + row.jt[i] * (sgn * mu)),
-            row.gap / h + vt * (sgn * mu),
+            row.gap / tau + vn * beta + vt * (sgn * mu),
         )
     };
     let (plus, minus) = (edge(1.0), edge(-1.0));
@@ -232,6 +240,7 @@ struct ContactLog {
     impulses: [ContactImpulse; NC],
     residual: f64,
     iterations: usize,
+    in_contact: bool,
 }
 
 /// One substep's active rows and their Jacobians.
@@ -260,7 +269,13 @@ impl Hopper {
         let params = Params::new(&segments, config.gravity, config.joint_limits);
         let h = config.time_step / config.substeps as f64;
         let chain = Chain::new(&params);
-        let sigma = config.sigma / config.substeps as f64;
+        // A soft contact smooths its row velocities by sigma whatever the step; impulse time
+        // stepping keeps sigma / (g h) of the control step.
+        let sigma = if config.soft_contact() {
+            config.sigma
+        } else {
+            config.sigma / config.substeps as f64
+        };
         Ok(Hopper {
             config,
             segments,
@@ -470,6 +485,7 @@ impl Hopper {
                 b: SVector::zeros(),
                 c: SVector::zeros(),
                 sigma,
+                kappa: 1.0,
             };
             for e in 0..m {
                 for f in e..m {
@@ -546,19 +562,24 @@ impl Hopper {
         Ok(())
     }
 
-    /// The physics audit of one step `x -> next` under the command `u` (see [`StepAudit`]);
-    /// a state counts as airborne when its lowest capsule point is above `airborne_clearance`.
-    pub fn audit_step(&self, x: &Vector<NX>, u: &Vector<NU>, next: &Vector<NX>, airborne_clearance: f64) -> StepAudit {
-        let ua = self.applied_torques(u);
-        let work = ua[0] * (next[3] - x[3]) + ua[1] * (next[4] - x[4]);
+    /// The physics audit of one step `x -> next` under the command `u` ([`StepAudit`]).
+    pub fn audit_step(&self, x: &Vector<NX>, u: &Vector<NU>, next: &Vector<NX>) -> StepAudit {
         let (_, v0) = self.com(x);
         let (_, v1) = self.com(next);
         let g = self.config.gravity * self.config.time_step;
         StepAudit {
-            airborne: self.clearance(x) > airborne_clearance && self.clearance(next) > airborne_clearance,
+            in_contact: self.step_report(x, u).in_contact,
             ballistic_deviation: (v1[0] - v0[0]).hypot(v1[1] - v0[1] + g),
-            energy_gain: self.energy(next) - self.energy(x) - work,
+            work: self.torque_work(x, u, next),
         }
+    }
+
+    /// The work of the applied hinge torques over the step `x -> next`,
+    /// `u . (theta(next) - theta(x))` over the two hinges (J; exact for torques held over the
+    /// step).
+    pub fn torque_work(&self, x: &Vector<NX>, u: &Vector<NU>, next: &Vector<NX>) -> f64 {
+        let ua = self.applied_torques(u);
+        ua[0] * (next[3] - x[3]) + ua[1] * (next[4] - x[4])
     }
 
     /// The hinge torques the model applies for the command `u`: `u` clamped to the torque
@@ -583,6 +604,7 @@ impl Hopper {
                     impulses: log.impulses,
                     residual: log.residual,
                     iterations: log.iterations,
+                    in_contact: log.in_contact,
                 }
             }
         }
@@ -612,6 +634,11 @@ impl Hopper {
         let mu = self.config.friction;
         let sigma = self.sigma;
         let zero = D::zero();
+        let (tau, beta) = if self.config.soft_contact() {
+            (self.config.contact_time_constant.max(h), self.config.contact_damping)
+        } else {
+            (h, 0.0)
+        };
         // Candidate rows: both edges of every sphere's friction cone at the predicted end, on
         // the real parts first, to find the spheres near the ground.
         let yr: Phase<f64> = yf.map(|d| d.re());
@@ -620,7 +647,7 @@ impl Hopper {
         let mut cand_jr = [[0.0; NQ]; MAX_ROWS];
         let mut cand_br = [0.0; MAX_ROWS];
         for k in 0..NC {
-            let (j, b) = edge_rows(&chain.sphere(&yr, &absr, k), &qr, mu, h);
+            let (j, b) = edge_rows(&chain.sphere(&yr, &absr, k), &qr, mu, tau, beta);
             cand_jr[2 * k..2 * k + 2].copy_from_slice(&j);
             cand_br[2 * k..2 * k + 2].copy_from_slice(&b);
         }
@@ -644,7 +671,7 @@ impl Hopper {
                 if active[2 * k] && !have[k] {
                     have[k] = true;
                     let (j, b) = match &abs {
-                        Some(abs) => edge_rows(&chain.sphere(&yf, abs, k), &qdot, mu, h),
+                        Some(abs) => edge_rows(&chain.sphere(&yf, abs, k), &qdot, mu, tau, beta),
                         None => (
                             [0, 1].map(|e| cand_jr[2 * k + e].map(D::from)),
                             [0, 1].map(|e| D::from(cand_br[2 * k + e])),
@@ -669,24 +696,20 @@ impl Hopper {
                 let w = chain.angle_rates(&chol, &[j[2], j[3], j[4]]);
                 ys[e] = [j[0] * inv_mass, j[1] * inv_mass, w[0], w[1], w[2]];
             }
-            let mut a = [[zero; MAX_ROWS]; MAX_ROWS];
+            // The Delassus matrix A = J M^-1 J^T on the real parts.
             let mut prob = Problem {
                 m,
                 a: SMatrix::identity(),
                 b: SVector::zeros(),
                 c: SVector::zeros(),
                 sigma,
+                kappa: tau / h,
             };
             for e in 0..m {
                 for f in e..m {
-                    let mut v = zero;
-                    for i in 0..NQ {
-                        v += cand_j[id[e]][i] * ys[f][i];
-                    }
-                    a[e][f] = v;
-                    a[f][e] = v;
-                    prob.a[(e, f)] = v.re();
-                    prob.a[(f, e)] = v.re();
+                    let v: f64 = (0..NQ).map(|i| cand_j[id[e]][i].re() * ys[f][i].re()).sum();
+                    prob.a[(e, f)] = v;
+                    prob.a[(f, e)] = v;
                 }
                 prob.b[e] = cand_b[id[e]].re();
             }
@@ -703,17 +726,24 @@ impl Hopper {
             }
             if D::TANGENT {
                 // The stationarity conditions F_e = (A s)_e + b_e + (eps a_e - c_e) s_e +
-                // S^-1(c_e s_e) at the solution, with the data as functions of (x, u); the
-                // tangent of S^-1(c_e s_e) in c_e is s_e / Phi_e.
+                // S^-1(kappa c_e s_e) at the solution, with the data as functions of (x, u):
+                // (A s)_e = J_e . (M^-1 J^T s), and the tangent of S^-1(kappa c_e s_e) in c_e is
+                // kappa s_e / Phi_e.
+                let mut ms = [zero; NQ];
+                for f in 0..m {
+                    for i in 0..NQ {
+                        ms[i] += ys[f][i] * sol.s[f];
+                    }
+                }
+                let dot = |j: &[D; NQ], v: &[D; NQ]| (0..NQ).fold(zero, |acc, i| acc + j[i] * v[i]);
+                let diag: [D; MAX_ROWS] = std::array::from_fn(|e| if e < m { dot(&cand_j[id[e]], &ys[e]) } else { zero });
                 let mut g = [zero; MAX_ROWS];
                 for e in 0..m {
-                    let c = (a[e][e] + a[e ^ 1][e ^ 1]) * 0.5;
+                    let c = (diag[e] + diag[e ^ 1]) * 0.5;
                     let se = sol.s[e];
-                    let mut f = cand_b[id[e]] + a[e][e] * (contact::REGULARISATION * se) - c * se
-                        + (c - prob.c[e]) * (se / sol.cdf[e].max(1e-300));
-                    for j in 0..m {
-                        f += a[e][j] * sol.s[j];
-                    }
+                    let f = cand_b[id[e]] + dot(&cand_j[id[e]], &ms) + diag[e] * (contact::REGULARISATION * se)
+                        - c * se
+                        + (c - prob.c[e]) * (prob.kappa * se / sol.cdf[e].max(1e-300));
                     g[e] = f - f.re();
                 }
                 let mut lk = SMatrix::<f64, MAX_ROWS, MAX_ROWS>::zeros();
@@ -753,6 +783,7 @@ impl Hopper {
             }
             log.residual = log.residual.max(sol.residual);
             log.iterations += sol.iterations;
+            log.in_contact = true;
             for e in 0..m {
                 let r = id[e];
                 let sgn = if r % 2 == 0 { 1.0 } else { -1.0 };
@@ -776,9 +807,11 @@ impl Hopper {
         let mut impulses = [ContactImpulse::default(); NC];
         let mut residual: f64 = 0.0;
         let mut iterations = 0;
+        let mut in_contact = false;
         for _ in 0..self.config.substeps {
             let st = self.euler_substep(&q, &v, &uu);
             if let Some(sol) = &st.sol {
+                in_contact = true;
                 residual = residual.max(sol.residual);
                 iterations += sol.iterations;
                 for e in 0..st.rows.m {
@@ -800,6 +833,7 @@ impl Hopper {
             impulses,
             residual,
             iterations,
+            in_contact,
         }
     }
 
@@ -864,6 +898,7 @@ impl Hopper {
                 b: SVector::zeros(),
                 c: SVector::zeros(),
                 sigma,
+                kappa: 1.0,
             };
             for e in 0..m {
                 for f in e..m {
@@ -952,10 +987,10 @@ impl Dynamics<NX, NU> for Hopper {
                 let xd: [D; NX] = std::array::from_fn(|i| var(x[i], i));
                 let ud: [D; 2] = std::array::from_fn(|i| var(ua[i], NX + i));
                 let next = self.conserving_step(&xd, &ud, &mut ContactLog::default());
-                // The next state from the real path, so that it is bit for bit `step`'s (dual
-                // arithmetic rounds its real parts differently).
+                // The real parts are the step (rounded differently from `step`'s reals, within
+                // a few ulps).
                 let mut lin = Linearization {
-                    next: self.step_report(x, &ua).next,
+                    next: Vector::<NX>::from(next.map(|v| v.re)),
                     fx: Matrix::<NX, NX>::zeros(),
                     fu: Matrix::<NX, NU>::zeros(),
                 };
