@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""MuJoCo reference timing for the hopper: mj_step and mjd_transitionFD in ground contact.
+"""MuJoCo reference timing for the hopper: mj_step and mjd_transitionFD in ground contact, for
+one 20 ms step and for the same 20 ms as ten 2 ms steps (the physics step of MuJoCo's example
+models and of gymnasium's hopper), the Jacobians of the ten steps chained.
 
 Loads hopper.xml (the same three-capsule chain as ``ihmpc hopper``), sets the state that
 ``ihmpc hopper bench`` uses (mid-stance, foot sphere 2 mm into the ground), checks that MuJoCo
@@ -54,9 +56,11 @@ def main():
     d = mujoco.MjData(m)
     res = time_state(m, d, STATE, CONTROL, a)
     lying = time_state(m, d, LYING_MJ, [0.0, 0.0], a)
+    fine = time_substeps(m, d, STATE, CONTROL, a, 10)
     out = {"benchmark": "mujoco-hopper", "mujoco_version": mujoco.__version__}
     out.update(res)
     out["lying"] = lying
+    out["ten_2ms_steps"] = fine
     out.update({"timestep": m.opt.timestep, "repeats": a.repeats, "block": a.block, "threads": 1})
     print(json.dumps(out, indent=2))
 
@@ -101,6 +105,55 @@ def time_state(m, d, state, control, a):
         "contacts": ncon,
         "state": list(state),
         "control": list(control),
+    }
+
+
+def time_substeps(m, d, state, control, a, n):
+    """The same control step as `n` steps of timestep / n: `n` calls of mj_step, and the
+    Jacobians of the control step as the product of `n` forward-difference transitions."""
+    dt = m.opt.timestep
+    m.opt.timestep = dt / n
+    q0 = np.array(state[:5])
+    v0 = np.array(state[5:])
+    u0 = np.array(control)
+
+    def reset():
+        d.qpos[:] = q0
+        d.qvel[:] = v0
+        d.ctrl[:] = u0
+
+    def steps():
+        reset()
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+
+    nx = 2 * m.nv + m.na
+    A = np.zeros((nx, nx))
+    B = np.zeros((nx, m.nu))
+
+    def derivs():
+        reset()
+        fa = np.eye(nx)
+        fb = np.zeros((nx, m.nu))
+        for _ in range(n):
+            mujoco.mjd_transitionFD(m, d, 1e-6, 0, A, B, None, None)
+            fa = A @ fa
+            fb = A @ fb + B
+            mujoco.mj_step(m, d)
+
+    try:
+        t_reset = median_per_call(reset, a.repeats, a.block, a.warmup)
+        t_steps = median_per_call(steps, a.repeats, a.block, a.warmup)
+        t_fd = median_per_call(derivs, max(a.repeats // 4, 1), max(a.block // 10, 1), a.warmup // 10)
+    finally:
+        m.opt.timestep = dt
+    return {
+        "substeps": n,
+        "substep_seconds": dt / n,
+        "steps_seconds": t_steps - t_reset,
+        "jacobian_seconds": t_fd - t_reset,
+        "jacobian_method": "mjd_transitionFD (forward differences, eps 1e-6) at each substep, "
+        "chained with numpy, plus the mj_step that advances the substep",
     }
 
 

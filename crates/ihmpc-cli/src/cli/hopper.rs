@@ -243,6 +243,14 @@ pub struct HopperBenchArgs {
     /// Untimed warm-up calls.
     #[arg(long, default_value_t = 2000)]
     warmup: usize,
+    /// Also time MuJoCo on the same chain and states with this Python interpreter (which must
+    /// have the `mujoco` package), running `--mujoco-script`, and report the ratios to MuJoCo
+    /// doing the 20 ms as ten 2 ms steps.
+    #[arg(long)]
+    mujoco: Option<PathBuf>,
+    /// The MuJoCo timing script (run from the repository root by default).
+    #[arg(long, default_value = "bench/mujoco/bench_hopper.py")]
+    mujoco_script: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -301,10 +309,16 @@ fn model_json(h: &Hopper) -> serde_json::Value {
         "joint_limits": cfg.joint_limits,
         "sigma_m_per_s": cfg.sigma,
         "sigma_meaning": "standard deviation of Gaussian noise on the velocity-level complementarity rows \
-                          (J v+ + gap/h) of the stochastic LCP; sigma * time_step is the equivalent gap smoothing",
+                          of the stochastic LCP; with a soft contact on the rows' velocity gap/tau + damping v_n +/- mu v_t \
+                          (a smoothing of about sigma * tau of gap), with impulse time stepping on gap/h + ... at \
+                          sigma h / time_step per substep",
         "contact": "ground plane z = 0 against both end spheres of every capsule (6 candidates); Coulomb friction \
-                    as the 2-D pyramid (exact cone); Anitescu-Potra impulse time stepping; Gaussian-smoothed \
-                    complementarity solved by Newton's method to 1e-12 m/s",
+                    as the 2-D pyramid (exact cone); Gaussian-smoothed complementarity at the predicted end of each \
+                    substep solved by Newton's method to 1e-12 m/s; with contact_time_constant tau > 0 a soft contact \
+                    whose impulse over a substep h is h/tau of the one-step-tau impulse (spring m/tau^2, damper \
+                    damping m/tau at a contact of effective mass m), else impulse time stepping",
+        "contact_time_constant_s": cfg.contact_time_constant,
+        "contact_damping": cfg.contact_damping,
         "time_step_s": cfg.time_step,
         "substeps": cfg.substeps,
         "gravity_m_per_s2": cfg.gravity,
@@ -461,7 +475,7 @@ pub fn bench(a: &HopperBenchArgs) -> Result<()> {
     let xl = bench_state_lying();
     let ul = Vector::<NU>::zeros();
     let tl = time_state(&h, &xl, &ul, a)?;
-    let v = json!({
+    let mut v = json!({
         "benchmark": "hopper",
         "step_seconds": t.step.0,
         "step_seconds_p10_p90": [t.step.1, t.step.2],
@@ -484,12 +498,38 @@ pub fn bench(a: &HopperBenchArgs) -> Result<()> {
         },
         "time_step_s": h.time_step(),
         "substeps": h.config().substeps,
+        "integrator": h.config().integrator,
+        "contact_time_constant_s": h.config().contact_time_constant,
         "sigma": h.config().sigma,
         "repeats": a.repeats,
         "block": a.block,
         "warmup": a.warmup,
         "threads": 1,
     });
+    if let Some(python) = &a.mujoco {
+        let out = std::process::Command::new(python)
+            .arg(&a.mujoco_script)
+            .args(["--repeats", &a.repeats.to_string(), "--block", &a.block.to_string()])
+            .args(["--warmup", &a.warmup.to_string()])
+            .output()
+            .with_context(|| format!("--mujoco: running {} {}", python.display(), a.mujoco_script.display()))?;
+        if !out.status.success() {
+            bail!(
+                "--mujoco: {} failed: {}",
+                a.mujoco_script.display(),
+                String::from_utf8_lossy(&out.stderr).trim()
+            );
+        }
+        let mj: serde_json::Value = serde_json::from_slice(&out.stdout)
+            .with_context(|| format!("--mujoco: {} did not print JSON", a.mujoco_script.display()))?;
+        let fine = &mj["ten_2ms_steps"];
+        let ratio = |ours: f64, theirs: &serde_json::Value| theirs.as_f64().map(|t| ours / t);
+        v["mujoco"] = mj.clone();
+        v["ratio_to_mujoco_ten_2ms_steps"] = json!({
+            "step": ratio(t.step.0, &fine["steps_seconds"]),
+            "jacobian": ratio(t.jac.0, &fine["jacobian_seconds"]),
+        });
+    }
     println!("{}", serde_json::to_string_pretty(&v)?);
     Ok(())
 }
