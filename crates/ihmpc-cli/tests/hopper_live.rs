@@ -1,11 +1,13 @@
 //! The hopper's live view: the session is the experiments' closed loop, its commands check
 //! their input, and the HTTP API answers as documented.
 
+use ihmpc::model::Vector;
+use ihmpc_cli::live::hopper::{HopperLive, LiveOptions, LiveStart, Status, serve};
 use ihmpc_paper::experiments::hopper::{GaitConfig, GaitStage, ValueStage};
 use ihmpc_paper::experiments::hopper_pipeline as hp;
-use ihmpc_paper::experiments::hopper_trials::{self as ht, Controller, Offline, StartDistribution, StartKind};
-use ihmpc_cli::live::hopper::{HopperLive, LiveOptions, LiveStart, Status, serve};
-use ihmpc::model::Vector;
+use ihmpc_paper::experiments::hopper_trials::{
+    self as ht, Controller, Offline, StartDistribution, StartKind,
+};
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::sync::OnceLock;
@@ -205,8 +207,8 @@ fn a_reset_or_a_new_planner_shows_no_stale_plan() {
     );
 }
 
-/// One request on a fresh connection: status and body.
-fn request(addr: std::net::SocketAddr, raw: &str) -> (u16, String) {
+/// One request on a fresh connection: status, head (status line and headers) and body.
+fn exchange(addr: std::net::SocketAddr, raw: &str) -> (u16, String, String) {
     let mut s = TcpStream::connect(addr).expect("connect");
     s.write_all(raw.as_bytes()).expect("send");
     let mut text = String::new();
@@ -215,17 +217,35 @@ fn request(addr: std::net::SocketAddr, raw: &str) -> (u16, String) {
         .split_whitespace()
         .nth(1)
         .and_then(|c| c.parse().ok())
-        .expect("status line");
-    let body = text
-        .split_once("\r\n\r\n")
-        .map(|(_, b)| b.to_string())
-        .unwrap_or_default();
+        .unwrap_or_else(|| panic!("no status line in {text:?}"));
+    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    (status, head.to_string(), body.to_string())
+}
+
+/// One request on a fresh connection: status and body.
+fn request(addr: std::net::SocketAddr, raw: &str) -> (u16, String) {
+    let (status, _, body) = exchange(addr, raw);
     (status, body)
 }
 
+/// `method target` with this server's own `Host`: status and the JSON body.
 fn call(addr: std::net::SocketAddr, method: &str, target: &str) -> (u16, serde_json::Value) {
-    let (status, body) = request(addr, &format!("{method} {target} HTTP/1.1\r\nHost: x\r\n\r\n"));
+    let (status, body) = request(
+        addr,
+        &format!("{method} {target} HTTP/1.1\r\nHost: {addr}\r\n\r\n"),
+    );
     (status, serde_json::from_str(&body).expect("a JSON body"))
+}
+
+/// The `hold` metric (ms) of a `Server-Timing` header in `head`.
+fn hold_ms(head: &str) -> Option<f64> {
+    head.lines()
+        .find_map(|l| {
+            l.to_ascii_lowercase()
+                .strip_prefix("server-timing: hold;dur=")
+                .map(str::to_string)
+        })
+        .and_then(|v| v.trim().parse().ok())
 }
 
 /// Run `body` against a server on a fresh session (its clock running if `realtime`), and stop
@@ -242,7 +262,7 @@ fn with_server<T>(realtime: bool, body: impl FnOnce(std::net::SocketAddr) -> T) 
     let live = session();
     let stop = AtomicBool::new(false);
     std::thread::scope(|scope| {
-        let server = scope.spawn(|| serve(&listener, live, realtime, &stop));
+        let server = scope.spawn(|| serve(&listener, live, realtime, None, &stop));
         let out = {
             let _stop = StopOnDrop(&stop);
             body(addr)
@@ -288,6 +308,8 @@ fn the_http_api_answers_as_documented() {
             ("POST", "/api/push?dvx=0&dz=5", 400, "`dz`"),
             ("GET", "/api/state?verbose=1", 400, "`verbose`"),
             ("POST", "/api/step?n=-3", 400, "`n`"),
+            ("POST", "/api/step?n=1&n=5000", 400, "`n`"),
+            ("POST", "/api/push?dvx=1&dvz=0&dvx=2", 400, "`dvx`"),
             ("GET", "/api/push?dvx=1", 405, "GET"),
             ("GET", "/api/nothing", 404, "/api/nothing"),
         ] {
@@ -298,6 +320,15 @@ fn the_http_api_answers_as_documented() {
         }
         let (status, body) = request(addr, "NONSENSE\r\n\r\n");
         assert_eq!(status, 400, "{body}");
+        // HEAD is not served (the answer has no body to name it).
+        let (status, _) = request(addr, &format!("HEAD /api/state HTTP/1.1\r\nHost: {addr}\r\n\r\n"));
+        assert_eq!(status, 405);
+        // A body is read and ignored.
+        let (status, body) = request(
+            addr,
+            &format!("POST /api/clock?rate=1 HTTP/1.1\r\nHost: {addr}\r\nContent-Length: 5\r\n\r\nhello"),
+        );
+        assert_eq!(status, 200, "{body}");
         // The refused commands changed nothing: five steps, one push.
         let (_, s) = call(addr, "GET", "/api/state");
         assert_eq!(s["step"], 5);
@@ -333,6 +364,213 @@ fn the_clock_runs_the_session_in_real_time() {
             s["step"].as_u64().expect("step") <= paused_at + 1,
             "a paused clock stops"
         );
+    });
+}
+
+#[test]
+fn a_foreign_origin_or_host_is_refused_and_changes_nothing() {
+    with_server(false, |addr| {
+        let port = addr.port();
+        for (headers, word) in [
+            ("Origin: http://evil.example".to_string(), "`Origin`"),
+            ("Origin: null".to_string(), "`Origin`"),
+            (format!("Origin: https://127.0.0.1:{port}"), "`Origin`"),
+            (format!("Origin: http://127.0.0.1:{}", port + 1), "`Origin`"),
+            (
+                format!("Origin: http://127.0.0.1:{port}\r\nOrigin: http://127.0.0.1:{port}"),
+                "`Origin`",
+            ),
+        ] {
+            let raw = format!(
+                "POST /api/controller?name=mpc HTTP/1.1\r\nHost: {addr}\r\n{headers}\r\nContent-Type: text/plain\r\n\r\n"
+            );
+            let (status, body) = request(addr, &raw);
+            assert!(status == 403 || status == 400, "{headers}: {status} {body}");
+            assert!(body.contains(word), "{headers}: {body}");
+        }
+        // DNS rebinding: the page and the API under another name.
+        for target in ["/", "/api/state", "/api/step?n=3"] {
+            for host in ["evil.example", "evil.example:80", &format!("evil.example:{port}")] {
+                let method = if target == "/api/step?n=3" { "POST" } else { "GET" };
+                let (status, body) = request(
+                    addr,
+                    &format!("{method} {target} HTTP/1.1\r\nHost: {host}\r\n\r\n"),
+                );
+                assert_eq!(status, 403, "{host}{target}: {body}");
+                assert!(body.contains("`Host`") && body.contains(host), "{body}");
+            }
+        }
+        let (status, body) = request(
+            addr,
+            &format!("GET http://evil.example:{port}/api/state HTTP/1.1\r\nHost: {addr}\r\n\r\n"),
+        );
+        assert_eq!(status, 403, "an absolute target names its host: {body}");
+        let (_, s) = call(addr, "GET", "/api/state");
+        assert_eq!(s["controller"], "ihmpc", "the refused requests changed nothing");
+        assert_eq!(s["step"], 0);
+    });
+}
+
+#[test]
+fn this_servers_own_host_and_origin_are_accepted() {
+    with_server(false, |addr| {
+        let port = addr.port();
+        let mut steps = 0;
+        for (host, origin) in [
+            (format!("127.0.0.1:{port}"), format!("http://127.0.0.1:{port}")),
+            (format!("localhost:{port}"), format!("http://localhost:{port}")),
+            (format!("LocalHost:{port}"), String::new()),
+            (format!("[::1]:{port}"), format!("http://[::1]:{port}")),
+        ] {
+            let origin = if origin.is_empty() {
+                String::new()
+            } else {
+                format!("Origin: {origin}\r\n")
+            };
+            let (status, body) = request(
+                addr,
+                &format!("POST /api/step?n=2 HTTP/1.1\r\nHost: {host}\r\n{origin}\r\n"),
+            );
+            assert_eq!(status, 200, "{host} {origin}: {body}");
+            steps += 2;
+            let s: serde_json::Value = serde_json::from_str(&body).expect("JSON");
+            assert_eq!(s["step"], steps);
+        }
+        // No `Host` at all comes from no browser: answered.
+        let (status, body) = request(addr, "GET /api/state HTTP/1.1\r\n\r\n");
+        assert_eq!(status, 200, "{body}");
+    });
+    // The name the server was told to listen on counts too.
+    let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
+    let addr = listener.local_addr().expect("address");
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let server = scope.spawn(|| serve(&listener, session(), false, Some("My-Box.Local"), &stop));
+        let raw = format!(
+            "GET /api/state HTTP/1.1\r\nHost: my-box.local:{}\r\n\r\n",
+            addr.port()
+        );
+        let (status, body) = request(addr, &raw);
+        let (foreign, _) = request(addr, "GET /api/state HTTP/1.1\r\nHost: other-box.local\r\n\r\n");
+        stop.store(true, Ordering::Relaxed);
+        server.join().expect("server thread").expect("served");
+        assert_eq!(status, 200, "{body}");
+        assert_eq!(foreign, 403);
+    });
+}
+
+/// The longest `GET /api/state` while a long `POST /api/step` runs: the session is handed on
+/// between slices, so the state answers at once and shows the steps as they are taken.
+#[test]
+fn a_long_step_call_does_not_block_the_state() {
+    use std::time::{Duration, Instant};
+    /// Ends the polling however the step call ends.
+    struct Done<'a>(&'a AtomicBool);
+    impl Drop for Done<'_> {
+        fn drop(&mut self) {
+            self.0.store(false, Ordering::Relaxed);
+        }
+    }
+    with_server(false, |addr| {
+        // A call of about 1.5 s here (at most 5000 steps): a server that held the session for
+        // the whole call would keep the state waiting that long.
+        let t = Instant::now();
+        assert_eq!(call(addr, "POST", "/api/step?n=50").0, 200);
+        let n = (1.5 / (t.elapsed().as_secs_f64() / 50.0)).clamp(200.0, 5000.0) as u64;
+        let running = AtomicBool::new(true);
+        let (stepped, polls) = std::thread::scope(|scope| {
+            let stepper = scope.spawn(|| {
+                let _done = Done(&running);
+                let t = Instant::now();
+                let out = exchange(
+                    addr,
+                    &format!("POST /api/step?n={n} HTTP/1.1\r\nHost: {addr}\r\n\r\n"),
+                );
+                (out, t.elapsed())
+            });
+            // Every poll that starts before the step call has ended counts.
+            let mut polls = Vec::new();
+            while running.load(Ordering::Relaxed) {
+                let t = Instant::now();
+                let (status, s) = call(addr, "GET", "/api/state");
+                polls.push((status, s["step"].as_u64().unwrap_or(0), t.elapsed()));
+            }
+            (stepper.join().expect("stepper"), polls)
+        });
+        let ((status, head, body), took) = stepped;
+        assert_eq!(status, 200, "{body}");
+        let s: serde_json::Value = serde_json::from_str(&body).expect("JSON");
+        assert_eq!(s["step"], 50 + n);
+        let hold = hold_ms(&head).expect("a Server-Timing hold");
+        assert!(
+            hold < 250.0,
+            "the step call held the session {hold} ms at a time ({took:?} in all)"
+        );
+        assert!(
+            polls.len() >= 3,
+            "only {} polls during a {took:?} step call",
+            polls.len()
+        );
+        assert!(polls.iter().all(|p| p.0 == 200));
+        let longest = polls.iter().map(|p| p.2).max().expect("polls");
+        assert!(
+            longest < Duration::from_millis(500),
+            "a state request took {longest:?} during a {took:?} step call of {n} steps"
+        );
+        assert!(
+            polls.iter().any(|p| p.1 > 50 && p.1 < 50 + n),
+            "the state shows the steps as they are taken"
+        );
+    });
+}
+
+/// More idle or slow connections than a thread-per-slot server would keep: a normal request
+/// is still answered at once, and the server drops the stalled ones after its deadline.
+#[test]
+fn idle_and_slow_connections_do_not_stop_a_normal_request() {
+    use std::time::{Duration, Instant};
+    with_server(true, |addr| {
+        let mut idle: Vec<TcpStream> = (0..150)
+            .map(|k| {
+                let mut c = TcpStream::connect(addr).expect("connect");
+                if k % 2 == 0 {
+                    // A slow client: the start of a request, the rest never sent.
+                    c.write_all(b"GET /api/state HTTP/1.1\r\nX-Slow: a")
+                        .expect("send");
+                }
+                c
+            })
+            .collect();
+        let t = Instant::now();
+        for _ in 0..20 {
+            let (status, s) = call(addr, "GET", "/api/state");
+            assert_eq!(status, 200, "{s}");
+        }
+        let (status, _) = call(addr, "POST", "/api/push?dvx=0.1");
+        assert_eq!(status, 200);
+        assert!(
+            t.elapsed() < Duration::from_secs(3),
+            "21 requests took {:?}",
+            t.elapsed()
+        );
+        // The stalled connections are closed by the server (after 5 s), not kept.
+        let end = Instant::now() + Duration::from_secs(20);
+        for c in &mut idle {
+            c.set_read_timeout(Some(
+                end.saturating_duration_since(Instant::now())
+                    .max(Duration::from_millis(1)),
+            ))
+            .expect("timeout");
+            let mut buf = Vec::new();
+            // An end of stream or a reset: closed; a timeout: still open.
+            let open = c.read_to_end(&mut buf).is_err_and(|e| {
+                matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                )
+            });
+            assert!(!open, "a stalled connection still open after {:?}", t.elapsed());
+        }
     });
 }
 

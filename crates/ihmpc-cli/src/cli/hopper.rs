@@ -696,7 +696,7 @@ fn live(a: &LiveArgs) -> Result<()> {
                 stop.store(true, Ordering::Relaxed);
             });
         }
-        lh::serve(&listener, session, true, &stop).context("serving the live view")
+        lh::serve(&listener, session, true, Some(&a.host), &stop).context("serving the live view")
     })
 }
 

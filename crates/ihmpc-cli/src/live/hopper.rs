@@ -3,12 +3,13 @@
 //! upside down, switch the planner, lengthen the plant's top segment (the model error of §VII-C,
 //! the planner keeping the nominal model), pause, single-step and slow time down.
 //!
-//! [`HopperLive`] is the session (plant, planner, state, the last step's numbers); [`route`]
-//! maps the HTTP API onto it; [`serve`] runs the page, the API and the real-time clock.
+//! [`HopperLive`] is the session (plant, planner, state, the last step's numbers);
+//! [`SharedSession`] shares it between the server's threads; [`route`] maps the HTTP API onto
+//! it; [`serve`] runs the page, the API and the real-time clock.
 //!
-//! API (every parameter in the query string, an unknown one an error; every answer but the
-//! page JSON, errors as `{"error": ...}` naming the parameter, status 400, 404, 405, 409 or,
-//! from the server, 503):
+//! API (every parameter in the query string, an unknown or repeated one an error; every answer
+//! but the page JSON, errors as `{"error": ...}` naming the parameter or header, status 400,
+//! 403, 404, 405 or 409):
 //! - `GET /`: the page;
 //! - `GET /api/state`: a [`Snapshot`];
 //! - `POST /api/push?dvx=&dvz=`: add `(dvx, dvz)` m/s to the centre-of-mass velocity;
@@ -17,23 +18,30 @@
 //! - `POST /api/controller?name=ihmpc|mpc`;
 //! - `POST /api/plant?top_length=`: the plant's top segment (m), mass by the density rule;
 //! - `POST /api/clock?paused=true|false&rate=`: pause or run, at `rate` times real time;
-//! - `POST /api/step?n=`: advance `n` control steps now (paused or not).
+//! - `POST /api/step?n=`: advance `n` control steps now (paused or not), [`STEP_SLICE`] at a
+//!   time, so that the clock and other requests go on meanwhile.
+//!
+//! Every request must be addressed to the server (`Host`) and, if it says where it comes from
+//! (`Origin`), come from the server's own page; any other gets 403 ([`http::Hosts`]).
+//! Every answer that took the session says for how long, at most, it held it at a time:
+//! `Server-Timing: hold;dur=MILLISECONDS`.
 
-use super::http::{self, Request, Response};
+use super::http::{self, Hosts, Request, Response};
 use ihmpc::controller::Ihmpc;
 use ihmpc::error::{Error, Result};
+use ihmpc::model::{RunningCost, Vector};
+use ihmpc::value::ValueModel;
 use ihmpc_paper::experiments::hopper::{GaitStage, ValueStage};
 use ihmpc_paper::experiments::hopper_pipeline::PlantSettings;
 use ihmpc_paper::experiments::hopper_trials::{
     Controller, DIVERGED_SPEED, Offline, StartDistribution, StartKind, diverged, recovery_start,
 };
-use ihmpc::model::{RunningCost, Vector};
 use ihmpc_paper::systems::hopper::dynamics::{NC, SPHERES};
 use ihmpc_paper::systems::hopper::{ContactImpulse, Hopper, HopperConfig, HopperCost, NU, NX};
-use ihmpc::value::ValueModel;
+use parking_lot::{Mutex, MutexGuard};
 use serde::Serialize;
 use std::net::TcpListener;
-use std::sync::Mutex;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -48,6 +56,9 @@ pub const MAX_RATE: f64 = 10.0;
 pub const MIN_RATE: f64 = 0.01;
 /// Most steps one `/api/step` call may advance.
 pub const MAX_STEPS_PER_CALL: usize = 5000;
+/// How long one `/api/step` call steps the session before it lets the clock and the other
+/// requests waiting for the session have it (it takes at least one step each time).
+pub const STEP_SLICE: Duration = Duration::from_millis(2);
 
 /// Planner settings of a live session.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -317,12 +328,7 @@ impl HopperLive {
 
     /// Advance `n` control steps (at most [`MAX_STEPS_PER_CALL`]).
     pub fn advance_by(&mut self, n: usize) -> Result<()> {
-        if n == 0 || n > MAX_STEPS_PER_CALL {
-            return Err(Error::invalid(
-                "n",
-                format!("must be between 1 and {MAX_STEPS_PER_CALL}, got {n}"),
-            ));
-        }
+        step_count(n)?;
         for _ in 0..n {
             self.advance()?;
         }
@@ -542,6 +548,113 @@ impl HopperLive {
     }
 }
 
+/// Refuse a step count outside `1..=MAX_STEPS_PER_CALL`, naming `n`.
+fn step_count(n: usize) -> Result<()> {
+    if n == 0 || n > MAX_STEPS_PER_CALL {
+        return Err(Error::invalid(
+            "n",
+            format!("must be between 1 and {MAX_STEPS_PER_CALL}, got {n}"),
+        ));
+    }
+    Ok(())
+}
+
+/// `live`'s snapshot as JSON (or, should it not serialize, a JSON error).
+fn snapshot_json(live: &HopperLive) -> Arc<[u8]> {
+    serde_json::to_vec(&live.snapshot())
+        .unwrap_or_else(|e| {
+            serde_json::json!({ "error": e.to_string() })
+                .to_string()
+                .into_bytes()
+        })
+        .into()
+}
+
+/// A [`HopperLive`] shared by the server's threads: the session behind a lock that is handed
+/// on in turn ([`STEP_SLICE`]; step calls take turns among themselves), and the [`Snapshot`] of its latest state as JSON, published
+/// under that lock after every change, which `GET /api/state` answers without waiting for the
+/// session.
+pub struct SharedSession {
+    live: Mutex<HopperLive>,
+    latest: Mutex<Arc<[u8]>>,
+    /// Taken by a step call for its whole length, so that step calls take turns and the clock
+    /// and the other commands wait for one slice at most.
+    stepping: Mutex<()>,
+}
+
+/// The session, held by one request or the clock: since when, and the longest hold so far.
+struct Held<'a> {
+    live: MutexGuard<'a, HopperLive>,
+    since: Instant,
+    longest: Duration,
+}
+
+impl Held<'_> {
+    /// Hand the session to whoever waits for it, if anyone does, and take it back after them.
+    fn bump(&mut self) {
+        self.longest = self.longest();
+        MutexGuard::bump(&mut self.live);
+        self.since = Instant::now();
+    }
+
+    /// The longest time the session was held at a time.
+    fn longest(&self) -> Duration {
+        self.longest.max(self.since.elapsed())
+    }
+}
+
+impl SharedSession {
+    /// Share `live`.
+    pub fn new(live: HopperLive) -> Self {
+        let latest = Mutex::new(snapshot_json(&live));
+        SharedSession {
+            live: Mutex::new(live),
+            latest,
+            stepping: Mutex::new(()),
+        }
+    }
+
+    /// The snapshot of the latest state, as JSON.
+    pub fn latest(&self) -> Arc<[u8]> {
+        self.latest.lock().clone()
+    }
+
+    fn hold(&self) -> Held<'_> {
+        Held {
+            live: self.live.lock(),
+            since: Instant::now(),
+            longest: Duration::ZERO,
+        }
+    }
+
+    /// Take a snapshot of `live` (held) and make it the latest.
+    fn publish(&self, live: &HopperLive) -> Arc<[u8]> {
+        let snap = snapshot_json(live);
+        *self.latest.lock() = snap.clone();
+        snap
+    }
+
+    /// Advance `n` steps, [`STEP_SLICE`] at a time, publishing the state and handing the
+    /// session on between slices.
+    fn step(&self, held: &mut Held<'_>, n: usize) -> Result<()> {
+        step_count(n)?;
+        let mut done = 0;
+        loop {
+            let slice = Instant::now();
+            let first = done;
+            while done < n && (done == first || slice.elapsed() < STEP_SLICE) {
+                held.live.advance()?;
+                done += 1;
+            }
+            if done == n {
+                return Ok(());
+            }
+            self.publish(&held.live);
+            held.bump();
+        }
+    }
+}
+
 fn number(req: &Request, name: &str) -> std::result::Result<Option<f64>, Response> {
     match req.param(name) {
         None => Ok(None),
@@ -569,12 +682,6 @@ fn flag(req: &Request, name: &str) -> std::result::Result<Option<bool>, Response
     }
 }
 
-fn lock(session: &Mutex<HopperLive>) -> std::sync::MutexGuard<'_, HopperLive> {
-    // A panic while the lock was held cannot leave the session half-updated in a way that
-    // matters to a viewer: every mutation above assigns whole fields.
-    session.lock().unwrap_or_else(|p| p.into_inner())
-}
-
 /// The query parameters each route takes; any other is an error naming it.
 const ROUTES: [(&str, &str, &[&str]); 9] = [
     ("/", "GET", &[]),
@@ -589,9 +696,11 @@ const ROUTES: [(&str, &str, &[&str]); 9] = [
 ];
 
 /// Answer one API request on `session` (the routes of the module documentation). A command
-/// and the snapshot it answers with are taken under one lock, so the answer shows the
-/// command's effect and nothing else.
-pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
+/// and the snapshot it answers with are taken under one hold of the session, so the answer
+/// shows the command's effect and nothing else; `/api/step` hands the session on between
+/// slices ([`STEP_SLICE`]), so its answer also shows what the clock and other commands did
+/// meanwhile, and waits for the step calls before it to end. `GET /api/state` answers the latest snapshot without taking the session.
+pub fn route(session: &SharedSession, req: &Request) -> Response {
     let result = (|| -> std::result::Result<Response, Response> {
         let Some(&(_, method, allowed)) = ROUTES.iter().find(|r| r.0 == req.path) else {
             return Err(Response::error(404, format!("no such page: {}", req.path)));
@@ -620,18 +729,8 @@ pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
                 ),
             ));
         }
-        if req.path == "/" || req.path == "/index.html" {
-            return Ok(Response::html(PAGE));
-        }
-        let lib = |r: Result<()>| {
-            r.map_err(|e| match e {
-                Error::Solver { .. } => Response::error(409, e.to_string()),
-                _ => Response::error(400, e.to_string()),
-            })
-        };
-        // Parse everything before taking the lock.
+        // Parse everything before taking the session.
         enum Command {
-            Nothing,
             Push([f64; 2]),
             Reset(LiveStart),
             Controller(Controller),
@@ -640,6 +739,8 @@ pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
             Step(usize),
         }
         let command = match req.path.as_str() {
+            "/" | "/index.html" => return Ok(Response::html(PAGE)),
+            "/api/state" => return Ok(Response::json(session.latest().to_vec())),
             "/api/push" => Command::Push([required(req, "dvx")?, number(req, "dvz")?.unwrap_or(0.0)]),
             "/api/reset" => Command::Reset(
                 LiveStart::parse(req.param("start").unwrap_or("cycle"))
@@ -670,32 +771,39 @@ pub fn route(session: &Mutex<HopperLive>, req: &Request) -> Response {
                     Response::error(400, format!("invalid value for `n`: {s:?} is not a step count"))
                 })?,
             }),
-            _ => Command::Nothing,
+            other => return Err(Response::error(404, format!("no such page: {other}"))),
         };
-        let mut live = lock(session);
-        match command {
-            Command::Nothing => {}
-            Command::Push(dv) => lib(live.push(dv))?,
-            Command::Reset(start) => lib(live.reset(start))?,
-            Command::Controller(c) => lib(live.set_controller(c))?,
-            Command::Plant(l) => lib(live.set_top_length(l))?,
-            Command::Clock(paused, rate) => lib(live.set_clock(paused, rate))?,
-            Command::Step(n) => lib(live.advance_by(n))?,
-        }
-        let snap = live.snapshot();
-        drop(live);
-        serde_json::to_value(&snap)
-            .map(|v| Response::json(&v))
-            .map_err(|e| Response::error(500, e.to_string()))
+        let _turn = matches!(command, Command::Step(_)).then(|| session.stepping.lock());
+        let mut held = session.hold();
+        let done = match command {
+            Command::Push(dv) => held.live.push(dv),
+            Command::Reset(start) => held.live.reset(start),
+            Command::Controller(c) => held.live.set_controller(c),
+            Command::Plant(l) => held.live.set_top_length(l),
+            Command::Clock(paused, rate) => held.live.set_clock(paused, rate),
+            Command::Step(n) => session.step(&mut held, n),
+        };
+        // A refused command changed nothing, but steps taken before a divergence did.
+        let snap = session.publish(&held.live);
+        let hold = held.longest();
+        drop(held);
+        let mut answer = match done {
+            Ok(()) => Response::json(snap.to_vec()),
+            Err(e @ Error::Solver { .. }) => Response::error(409, e.to_string()),
+            Err(e) => Response::error(400, e.to_string()),
+        };
+        answer.hold = Some(hold);
+        Ok(answer)
     })();
     result.unwrap_or_else(|r| r)
 }
 
 /// Step `session` at its clock rate until `stop` is set: one control step per `h / rate` of
-/// wall-clock time while it runs. A clock that falls more than a quarter second behind (slow
-/// plans far from the cycle) drops the backlog instead of racing to catch up. It sleeps at most
-/// 50 ms at a time, so a new rate or `stop` takes effect at once.
-pub fn run_clock(session: &Mutex<HopperLive>, stop: &AtomicBool) {
+/// wall-clock time while it runs, each published as the latest snapshot. A clock that falls
+/// more than a quarter second behind (slow plans far from the cycle) drops the backlog instead
+/// of racing to catch up. It sleeps at most 50 ms at a time, so a new rate or `stop` takes
+/// effect at once.
+pub fn run_clock(session: &SharedSession, stop: &AtomicBool) {
     let slice = Duration::from_millis(50);
     let mut next = Instant::now();
     while !stop.load(Ordering::Relaxed) {
@@ -705,11 +813,13 @@ pub fn run_clock(session: &Mutex<HopperLive>, stop: &AtomicBool) {
             continue;
         }
         let (running, interval) = {
-            let mut s = lock(session);
+            let mut held = session.hold();
+            let s = &mut held.live;
             let running = s.status == Status::Running;
             if running {
                 // A divergence is recorded in the session's status; the page shows it.
                 let _ = s.advance();
+                session.publish(s);
             }
             // The rate is in [MIN_RATE, MAX_RATE], so the interval is a few seconds at most.
             (running, Duration::from_secs_f64(s.plant.time_step() / s.rate))
@@ -728,18 +838,24 @@ pub fn run_clock(session: &Mutex<HopperLive>, stop: &AtomicBool) {
 
 /// Serve the page and the API of `session` on `listener` until `stop` is set; with `realtime`
 /// a clock thread advances the session ([`run_clock`]), without it only `/api/step` does.
+/// Requests must be addressed to the listening port on a loopback name or on `host` (the
+/// address the listener was bound to, if not a loopback one), [`Hosts`].
 pub fn serve(
     listener: &TcpListener,
     session: HopperLive,
     realtime: bool,
+    host: Option<&str>,
     stop: &AtomicBool,
 ) -> std::io::Result<()> {
-    let session = Mutex::new(session);
+    let hosts = Hosts::new(listener.local_addr()?.port(), host);
+    let session = Arc::new(SharedSession::new(session));
     std::thread::scope(|scope| {
         if realtime {
-            scope.spawn(|| run_clock(&session, stop));
+            let session = &*session;
+            scope.spawn(move || run_clock(session, stop));
         }
-        let served = http::serve(listener, &|req: &Request| route(&session, req), stop);
+        let shared = session.clone();
+        let served = http::serve(listener, hosts, move |req: &Request| route(&shared, req), stop);
         stop.store(true, Ordering::Relaxed);
         served
     })

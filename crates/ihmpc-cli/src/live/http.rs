@@ -1,128 +1,92 @@
-//! A minimal HTTP/1.1 server on the standard library, enough for a local live view: one request
-//! per connection (`Connection: close`), the method, the path and the query string; bodies are
-//! read and ignored (every parameter travels in the query).
+//! The live views' HTTP server: [hyper]'s HTTP/1.1 on a small tokio runtime, one request per
+//! connection (`Connection: close`). Every parameter travels in the query string; a request
+//! body is read (at most [`MAX_BODY`] bytes) and ignored.
+//!
+//! Only requests addressed to this server are answered ([`Hosts`]): a foreign `Host` header
+//! (DNS rebinding) or a foreign `Origin` header (another web page) gets 403, so that no other
+//! page open in the user's browser can drive a session. A connection costs a task, not a
+//! thread, so slow clients do not starve the others; the application's handler answers
+//! commands on tokio's blocking threads, so one waiting for the application's state holds up
+//! no connection, and reads (`GET`) at once ([`serve`]).
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use http_body_util::{BodyExt, Full, Limited};
+use hyper::StatusCode;
+use hyper::body::{Bytes, Incoming};
+use hyper::header::{self, HeaderValue};
+use hyper::server::conn::http1;
+use hyper::service::service_fn;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use std::convert::Infallible;
+use std::future::{Future, poll_fn};
+use std::net::TcpListener;
+use std::pin::pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::task::Poll;
+use std::time::Duration;
+use tokio::sync::{Notify, Semaphore};
+use tokio::time::timeout;
 
-/// Longest request line or header line accepted (bytes).
-const MAX_LINE: usize = 8 * 1024;
-/// Most header lines accepted.
-const MAX_HEADERS: usize = 100;
-/// Largest body read (and discarded).
-const MAX_BODY: usize = 64 * 1024;
+/// Largest request head accepted, request line and headers (bytes; more gets 431).
+pub const MAX_HEAD: usize = 8 * 1024;
+/// Most header lines accepted (more gets 431).
+pub const MAX_HEADERS: usize = 100;
+/// Largest request body read (and discarded; more gets 400).
+pub const MAX_BODY: usize = 64 * 1024;
+/// Longest time a request's head, and then its body, may take to arrive; a connection still
+/// sending its head then is closed, one still sending its body gets 400.
+pub const REQUEST_DEADLINE: Duration = Duration::from_secs(5);
+/// Longest time a client may take to receive an answer once it is ready; a connection still
+/// open then is closed. (The handler itself has no deadline: its work is bounded by the
+/// application.)
+pub const ANSWER_DEADLINE: Duration = Duration::from_secs(10);
+/// Most connections served at once; further ones wait in the listen queue until one ends.
+pub const MAX_CONNECTIONS: usize = 512;
+/// Most handlers running at once (threads); further requests wait for one to finish.
+pub const MAX_HANDLERS: usize = 64;
+/// How often the accept loop looks at its stop flag.
+const TICK: Duration = Duration::from_millis(20);
 
-/// A parsed request.
+/// A request as the application sees it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Request {
     /// `GET`, `POST`, ...
     pub method: String,
     /// The path without the query string, percent-decoded (`/api/state`).
     pub path: String,
-    /// The query parameters in order, percent-decoded (`+` is a space).
+    /// The query parameters in order, percent-decoded (`+` is a space), each name once.
     pub query: Vec<(String, String)>,
 }
 
 impl Request {
-    /// The first value of query parameter `name`.
+    /// The request for `target` (`/api/push?dvx=1`): the path and the query parameters,
+    /// percent-decoded. The error says what was malformed; a parameter given twice is an
+    /// error naming it.
+    pub fn parse(method: &str, target: &str) -> Result<Request, String> {
+        let (path, query) = target.split_once('?').unwrap_or((target, ""));
+        let mut params: Vec<(String, String)> = Vec::new();
+        for kv in query.split('&').filter(|kv| !kv.is_empty()) {
+            let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
+            let (k, v) = (percent_decode(k)?, percent_decode(v)?);
+            if params.iter().any(|(seen, _)| *seen == k) {
+                return Err(format!("parameter `{k}` given more than once"));
+            }
+            params.push((k, v));
+        }
+        Ok(Request {
+            method: method.to_string(),
+            path: percent_decode(path)?,
+            query: params,
+        })
+    }
+
+    /// The value of query parameter `name`.
     pub fn param(&self, name: &str) -> Option<&str> {
         self.query
             .iter()
             .find(|(k, _)| k == name)
             .map(|(_, v)| v.as_str())
     }
-
-    /// Parse a request from `reader`: request line, headers, and a `Content-Length` body (read
-    /// and dropped). The error says what was malformed.
-    pub fn read(reader: &mut impl BufRead) -> Result<Request, String> {
-        // A server should ignore at least one empty line before the request line (RFC 9112).
-        let mut line = read_line(reader)?;
-        for _ in 0..2 {
-            if !line.is_empty() {
-                break;
-            }
-            line = read_line(reader)?;
-        }
-        let mut parts = line.split_whitespace();
-        let (Some(method), Some(target), Some(version), None) =
-            (parts.next(), parts.next(), parts.next(), parts.next())
-        else {
-            return Err(format!("malformed request line {line:?}"));
-        };
-        if !version.starts_with("HTTP/1.") {
-            return Err(format!("unsupported protocol {version:?}"));
-        }
-        let mut body_len: Option<usize> = None;
-        let mut headers = 0;
-        loop {
-            let h = read_line(reader)?;
-            if h.is_empty() {
-                break;
-            }
-            headers += 1;
-            if headers > MAX_HEADERS {
-                return Err(format!("more than {MAX_HEADERS} header lines"));
-            }
-            let Some((k, v)) = h.split_once(':') else {
-                return Err(format!("malformed header line {h:?}"));
-            };
-            if k.trim().eq_ignore_ascii_case("transfer-encoding") {
-                return Err("request bodies must have a Content-Length".into());
-            }
-            if k.trim().eq_ignore_ascii_case("content-length") {
-                let n = v
-                    .trim()
-                    .parse()
-                    .map_err(|_| format!("malformed Content-Length {:?}", v.trim()))?;
-                if body_len.is_some_and(|m| m != n) {
-                    return Err("conflicting Content-Length headers".into());
-                }
-                body_len = Some(n);
-            }
-        }
-        let body_len = body_len.unwrap_or(0);
-        if body_len > MAX_BODY {
-            return Err(format!("body of {body_len} bytes is larger than {MAX_BODY}"));
-        }
-        let mut sink = vec![0u8; body_len];
-        reader
-            .read_exact(&mut sink)
-            .map_err(|e| format!("reading the body: {e}"))?;
-        let (path, query) = target.split_once('?').unwrap_or((target, ""));
-        let query = query
-            .split('&')
-            .filter(|kv| !kv.is_empty())
-            .map(|kv| {
-                let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
-                Ok((percent_decode(k)?, percent_decode(v)?))
-            })
-            .collect::<Result<Vec<_>, String>>()?;
-        Ok(Request {
-            method: method.to_string(),
-            path: percent_decode(path)?,
-            query,
-        })
-    }
-}
-
-fn read_line(reader: &mut impl BufRead) -> Result<String, String> {
-    let mut buf = Vec::new();
-    let n = reader
-        .take(MAX_LINE as u64)
-        .read_until(b'\n', &mut buf)
-        .map_err(|e| format!("reading the request: {e}"))?;
-    if n == 0 {
-        return Err("connection closed before the request ended".into());
-    }
-    if !buf.ends_with(b"\n") {
-        return Err(format!("a request line longer than {MAX_LINE} bytes"));
-    }
-    while buf.last().is_some_and(|b| *b == b'\n' || *b == b'\r') {
-        buf.pop();
-    }
-    String::from_utf8(buf).map_err(|_| "the request is not UTF-8".into())
 }
 
 /// Decode `%XX` escapes and `+` (a space) of a URL component.
@@ -164,15 +128,19 @@ pub struct Response {
     pub content_type: &'static str,
     /// The body.
     pub body: Vec<u8>,
+    /// The longest time the request held the application's state, sent as
+    /// `Server-Timing: hold;dur=MILLISECONDS` (none: it did not take it).
+    pub hold: Option<Duration>,
 }
 
 impl Response {
-    /// `200 OK` with a JSON body.
-    pub fn json(value: &serde_json::Value) -> Self {
+    /// `200 OK` with a JSON body (serialized).
+    pub fn json(body: Vec<u8>) -> Self {
         Response {
             status: 200,
             content_type: "application/json",
-            body: value.to_string().into_bytes(),
+            body,
+            hold: None,
         }
     }
 
@@ -184,6 +152,7 @@ impl Response {
             body: serde_json::json!({ "error": message.into() })
                 .to_string()
                 .into_bytes(),
+            hold: None,
         }
     }
 
@@ -193,124 +162,216 @@ impl Response {
             status: 200,
             content_type: "text/html; charset=utf-8",
             body: page.as_bytes().to_vec(),
+            hold: None,
         }
     }
 
-    fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
-        let reason = match self.status {
-            200 => "OK",
-            400 => "Bad Request",
-            404 => "Not Found",
-            405 => "Method Not Allowed",
-            409 => "Conflict",
-            500 => "Internal Server Error",
-            503 => "Service Unavailable",
-            _ => "Error",
-        };
-        write!(
-            w,
-            "HTTP/1.1 {} {reason}\r\nContent-Type: {}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
-            self.status,
-            self.content_type,
-            self.body.len()
-        )?;
-        w.write_all(&self.body)?;
-        w.flush()
-    }
-}
-
-/// Longest time one request may take to arrive (s).
-const REQUEST_DEADLINE: Duration = Duration::from_secs(5);
-/// Most connections served at once; more get `503` at once.
-pub const MAX_CONNECTIONS: usize = 64;
-
-/// A reader that fails once its deadline has passed, so that a client sending a byte now and
-/// then cannot hold a thread.
-struct Deadline<R> {
-    inner: R,
-    end: Instant,
-}
-
-impl<R: Read> Read for Deadline<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if Instant::now() >= self.end {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::TimedOut,
-                "the request took too long to arrive",
-            ));
+    fn into_hyper(self) -> hyper::Response<Full<Bytes>> {
+        let mut r = hyper::Response::new(Full::new(Bytes::from(self.body)));
+        *r.status_mut() = StatusCode::from_u16(self.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+        let h = r.headers_mut();
+        h.insert(header::CONTENT_TYPE, HeaderValue::from_static(self.content_type));
+        h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+        if let Some(d) = self.hold
+            && let Ok(v) = HeaderValue::from_str(&format!("hold;dur={:.3}", d.as_secs_f64() * 1e3))
+        {
+            h.insert("server-timing", v);
         }
-        self.inner.read(buf)
+        r
     }
 }
 
-fn handle_connection<H: Fn(&Request) -> Response>(stream: TcpStream, handler: &H) {
-    // Each read waits at most a second; the whole request at most REQUEST_DEADLINE.
-    let _ = stream.set_read_timeout(Some(Duration::from_secs(1)));
-    let _ = stream.set_write_timeout(Some(REQUEST_DEADLINE));
-    let Ok(read_half) = stream.try_clone() else {
-        return;
-    };
-    let mut reader = BufReader::new(Deadline {
-        inner: read_half,
-        end: Instant::now() + REQUEST_DEADLINE,
-    });
-    let response = match Request::read(&mut reader) {
-        Ok(req) => handler(&req),
-        Err(e) => Response::error(400, e),
-    };
-    let mut w = stream;
-    // The client may have gone; nothing to do about it.
-    let _ = response.write_to(&mut w);
+/// The addresses a server answers to: `127.0.0.1`, `localhost`, `[::1]` and the host it was
+/// told to listen on, each with its port (and without it on port 80, as browsers send it).
+/// A request whose `Host` header (or absolute target) names another, or whose `Origin` header
+/// is not `http://` and one of them (`null` included), is refused. A request without `Host`
+/// comes from no browser and is answered; one without `Origin` is a browser's same-origin
+/// `GET` or a program's request, and is answered too.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Hosts {
+    port: u16,
+    names: Vec<String>,
 }
 
-/// Decrements the open-connection count when a connection's thread ends.
-struct Slot<'a>(&'a AtomicUsize);
-
-impl Drop for Slot<'_> {
-    fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::Relaxed);
-    }
-}
-
-/// Serve `listener` until `stop` is set (checked every few milliseconds): each connection gets
-/// its own thread, one request, `handler`'s response, and is closed. At most
-/// [`MAX_CONNECTIONS`] are served at once (more get `503`); a failed `accept` (out of file
-/// descriptors, an aborted connection) is retried after a pause rather than ending the server.
-pub fn serve<H>(listener: &TcpListener, handler: &H, stop: &AtomicBool) -> std::io::Result<()>
-where
-    H: Fn(&Request) -> Response + Sync,
-{
-    listener.set_nonblocking(true)?;
-    let open = AtomicUsize::new(0);
-    std::thread::scope(|scope| {
-        while !stop.load(Ordering::Relaxed) {
-            match listener.accept() {
-                Ok((stream, _)) => {
-                    if stream.set_nonblocking(false).is_err() {
-                        continue;
-                    }
-                    if open.fetch_add(1, Ordering::Relaxed) >= MAX_CONNECTIONS {
-                        open.fetch_sub(1, Ordering::Relaxed);
-                        let mut w = stream;
-                        let _ = w.set_write_timeout(Some(Duration::from_millis(100)));
-                        let _ = Response::error(503, "too many connections").write_to(&mut w);
-                        continue;
-                    }
-                    let slot = Slot(&open);
-                    // If the system refuses a thread the connection (moved into the closure)
-                    // is dropped and its slot freed.
-                    let _ = std::thread::Builder::new().spawn_scoped(scope, move || {
-                        let _slot = slot;
-                        handle_connection(stream, handler)
-                    });
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-                Err(_) => std::thread::sleep(Duration::from_millis(50)),
+impl Hosts {
+    /// The loopback names and `host` (an address or name given to listen on, such as
+    /// `--host`'s; an IPv6 address with or without brackets), on `port`.
+    pub fn new(port: u16, host: Option<&str>) -> Self {
+        let mut names: Vec<String> = ["127.0.0.1", "localhost", "[::1]"].map(String::from).into();
+        if let Some(h) = host
+            .map(|h| h.trim().to_ascii_lowercase())
+            .filter(|h| !h.is_empty())
+        {
+            let h = if h.contains(':') && !h.starts_with('[') {
+                format!("[{h}]")
+            } else {
+                h
+            };
+            if !names.contains(&h) {
+                names.push(h);
             }
         }
-    });
+        Hosts { port, names }
+    }
+
+    /// Whether `authority` (`name:port`, a `Host` header's value) is one of this server's.
+    pub fn accepts(&self, authority: &str) -> bool {
+        let a = authority.to_ascii_lowercase();
+        let (name, port) = match a.rsplit_once(':') {
+            Some((name, port)) if !port.contains(']') => (name, port.parse::<u16>().ok()),
+            _ => (a.as_str(), Some(80)),
+        };
+        port == Some(self.port) && self.names.iter().any(|n| n == name)
+    }
+
+    /// Check a request's `Host` (and the authority of an absolute target) and `Origin` headers:
+    /// the error, status 403 (400 for a header given twice), names the header.
+    fn check(&self, parts: &hyper::http::request::Parts) -> Result<(), Response> {
+        let one = |name: header::HeaderName, shown: &str| -> Result<Option<String>, Response> {
+            let mut values = parts.headers.get_all(name).iter();
+            match (values.next(), values.next()) {
+                (None, _) => Ok(None),
+                (Some(v), None) => Ok(Some(String::from_utf8_lossy(v.as_bytes()).into_owned())),
+                _ => Err(Response::error(400, format!("more than one `{shown}` header"))),
+            }
+        };
+        let page = format!("http://127.0.0.1:{}/", self.port);
+        let authority = parts.uri.authority().map(|a| a.as_str().to_string());
+        for host in [authority, one(header::HOST, "Host")?].into_iter().flatten() {
+            if !self.accepts(&host) {
+                return Err(Response::error(
+                    403,
+                    format!("the `Host` header {host:?} is not this server's address; open {page}"),
+                ));
+            }
+        }
+        if let Some(origin) = one(header::ORIGIN, "Origin")?
+            && !origin.strip_prefix("http://").is_some_and(|a| self.accepts(a))
+        {
+            return Err(Response::error(
+                403,
+                format!("the `Origin` header {origin:?} is not this server's page; only {page} may use it"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What every connection shares.
+struct App<H> {
+    hosts: Hosts,
+    handler: H,
+}
+
+impl<H: Fn(&Request) -> Response + Send + Sync + 'static> App<H> {
+    async fn answer(self: Arc<Self>, req: hyper::Request<Incoming>) -> Response {
+        let (parts, body) = req.into_parts();
+        if let Err(r) = self.hosts.check(&parts) {
+            return r;
+        }
+        let target = parts.uri.path_and_query().map_or("/", |p| p.as_str());
+        let request = match Request::parse(parts.method.as_str(), target) {
+            Ok(r) => r,
+            Err(e) => return Response::error(400, e),
+        };
+        match timeout(REQUEST_DEADLINE, Limited::new(body, MAX_BODY).collect()).await {
+            Err(_) => return Response::error(400, "the request body took too long to arrive"),
+            Ok(Err(e)) => {
+                return Response::error(
+                    400,
+                    format!("reading the request body (at most {MAX_BODY} bytes): {e}"),
+                );
+            }
+            Ok(Ok(_)) => {}
+        }
+        if parts.method == hyper::Method::GET {
+            return (self.handler)(&request);
+        }
+        tokio::task::spawn_blocking(move || (self.handler)(&request))
+            .await
+            .unwrap_or_else(|_| Response::error(500, "the request's handler failed"))
+    }
+}
+
+/// Serve `listener` with `handler` until `stop` is set (looked at every few milliseconds).
+/// Every request addressed to `hosts` goes to `handler`, every other gets 403. `handler`
+/// answers a `GET` on the connections' own threads, so it must answer those at once (read
+/// only what no command holds for long); every other method it answers on a blocking thread
+/// (at most [`MAX_HANDLERS`] at once; further requests wait for one), where it may wait for
+/// the application's state. At most [`MAX_CONNECTIONS`] are open at once; a failed `accept`
+/// (out of file descriptors, an aborted connection) is retried after a pause rather than
+/// ending the server. Handlers still running a second after `stop` are left to finish on
+/// their own.
+pub fn serve<H>(listener: &TcpListener, hosts: Hosts, handler: H, stop: &AtomicBool) -> std::io::Result<()>
+where
+    H: Fn(&Request) -> Response + Send + Sync + 'static,
+{
+    let listener = listener.try_clone()?;
+    listener.set_nonblocking(true)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .max_blocking_threads(MAX_HANDLERS)
+        .thread_name("ihmpc-live-http")
+        .enable_io()
+        .enable_time()
+        .build()?;
+    let app = Arc::new(App { hosts, handler });
+    let served = runtime.block_on(accept(listener, app, stop));
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    served
+}
+
+async fn accept<H>(listener: TcpListener, app: Arc<App<H>>, stop: &AtomicBool) -> std::io::Result<()>
+where
+    H: Fn(&Request) -> Response + Send + Sync + 'static,
+{
+    let listener = tokio::net::TcpListener::from_std(listener)?;
+    let slots = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+    let mut http = http1::Builder::new();
+    http.timer(TokioTimer::new())
+        .header_read_timeout(REQUEST_DEADLINE)
+        .keep_alive(false)
+        .max_headers(MAX_HEADERS)
+        .max_header_size(MAX_HEAD);
+    while !stop.load(Ordering::Relaxed) {
+        let Ok(Ok(slot)) = timeout(TICK, slots.clone().acquire_owned()).await else {
+            continue;
+        };
+        let stream = match timeout(TICK, listener.accept()).await {
+            Err(_) => continue,
+            Ok(Ok((stream, _))) => stream,
+            Ok(Err(_)) => {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+        };
+        let (app, http) = (app.clone(), http.clone());
+        tokio::spawn(async move {
+            let _slot = slot;
+            let _ = stream.set_nodelay(true);
+            let answered = Arc::new(Notify::new());
+            let ready = answered.clone();
+            let service = service_fn(move |req| {
+                let (app, ready) = (app.clone(), ready.clone());
+                async move {
+                    let answer = app.answer(req).await.into_hyper();
+                    ready.notify_one();
+                    Ok::<_, Infallible>(answer)
+                }
+            });
+            // The client may go at any time, or be too slow; nothing to do about either.
+            let mut conn = pin!(http.serve_connection(TokioIo::new(stream), service));
+            let mut ready = pin!(answered.notified());
+            let closed = poll_fn(|cx| match conn.as_mut().poll(cx) {
+                Poll::Ready(_) => Poll::Ready(true),
+                Poll::Pending => ready.as_mut().poll(cx).map(|()| false),
+            })
+            .await;
+            if !closed {
+                let _ = timeout(ANSWER_DEADLINE, conn).await;
+            }
+        });
+    }
     Ok(())
 }
 
@@ -318,83 +379,76 @@ where
 mod tests {
     use super::*;
 
-    fn parse(text: &str) -> Result<Request, String> {
-        Request::read(&mut std::io::Cursor::new(text.as_bytes().to_vec()))
-    }
-
     #[test]
-    fn parses_method_path_and_decoded_query() {
-        let r = parse("POST /api/push?dvx=1.5&dvz=-0.25&name=a%20b+c HTTP/1.1\r\nHost: x\r\n\r\n")
-            .expect("a valid request");
+    fn parses_path_and_decoded_query() {
+        let r = Request::parse("POST", "/api/push?dvx=1.5&dvz=-0.25&name=a%20b+c").expect("valid");
         assert_eq!(r.method, "POST");
         assert_eq!(r.path, "/api/push");
         assert_eq!(r.param("dvx"), Some("1.5"));
         assert_eq!(r.param("dvz"), Some("-0.25"));
         assert_eq!(r.param("name"), Some("a b c"));
         assert_eq!(r.param("missing"), None);
+        assert_eq!(
+            Request::parse("GET", "/a?&&b").expect("valid").query,
+            [("b".into(), String::new())]
+        );
     }
 
     #[test]
-    fn an_empty_line_before_the_request_is_ignored() {
-        let r = parse("\r\nGET /api/state HTTP/1.1\r\n\r\n").expect("valid");
-        assert_eq!(r.path, "/api/state");
+    fn a_parameter_given_twice_is_an_error_naming_it() {
+        let e = Request::parse("POST", "/api/step?n=1&n=5000").expect_err("duplicate");
+        assert!(e.contains("`n`"), "{e}");
+        let e = Request::parse("POST", "/api/push?dvx=1&dv%78=2").expect_err("the same name, escaped");
+        assert!(e.contains("`dvx`"), "{e}");
     }
 
     #[test]
-    fn a_slow_request_meets_its_deadline() {
-        struct Drip;
-        impl Read for Drip {
-            fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-                std::thread::sleep(Duration::from_millis(20));
-                buf[0] = b'a';
-                Ok(1)
-            }
+    fn malformed_escapes_are_errors() {
+        for target in ["/a?b=%zz", "/a?b=%+f", "/a?b=%4", "/a?%ff=1", "/%c3"] {
+            assert!(Request::parse("GET", target).is_err(), "{target}");
         }
-        let mut r = BufReader::new(Deadline {
-            inner: Drip,
-            end: Instant::now() + Duration::from_millis(200),
-        });
-        let err = Request::read(&mut r).expect_err("never ends");
-        assert!(err.contains("too long"), "{err}");
     }
 
     #[test]
-    fn reads_and_drops_a_body() {
-        let r = parse("POST /x HTTP/1.1\r\nContent-Length: 5\r\n\r\nhello").expect("valid");
-        assert_eq!(r.path, "/x");
-        assert!(parse("POST /x HTTP/1.1\r\nContent-Length: 9\r\n\r\nhello").is_err());
+    fn only_this_servers_addresses_are_accepted() {
+        let hosts = Hosts::new(8000, Some("My-Laptop.local"));
+        for ok in [
+            "127.0.0.1:8000",
+            "localhost:8000",
+            "LOCALHOST:8000",
+            "[::1]:8000",
+            "my-laptop.local:8000",
+        ] {
+            assert!(hosts.accepts(ok), "{ok}");
+        }
+        for refused in [
+            "evil.example:8000",
+            "127.0.0.1:8001",
+            "127.0.0.1",
+            "localhost",
+            "localhost:",
+            "[::1]",
+            "127.0.0.1.evil.example:8000",
+            "",
+        ] {
+            assert!(!hosts.accepts(refused), "{refused}");
+        }
+        let on_80 = Hosts::new(80, Some("::1"));
+        assert!(on_80.accepts("localhost") && on_80.accepts("[::1]") && on_80.accepts("[::1]:80"));
+        assert!(!on_80.accepts("evil.example"));
     }
 
     #[test]
-    fn malformed_requests_are_errors() {
-        assert!(parse("GET\r\n\r\n").is_err());
-        assert!(parse("GET / SPDY/3\r\n\r\n").is_err());
-        assert!(parse("GET /a?b=%zz HTTP/1.1\r\n\r\n").is_err());
-        assert!(parse("GET /a?b=%+f HTTP/1.1\r\n\r\n").is_err());
-        assert!(parse("GET /a?b=%4 HTTP/1.1\r\n\r\n").is_err());
-        assert!(parse("GET / HTTP/1.1\r\nno colon\r\n\r\n").is_err());
-        assert!(parse("POST / HTTP/1.1\r\nTransfer-Encoding: chunked\r\n\r\n").is_err());
-        assert!(parse("POST / HTTP/1.1\r\nContent-Length: 1\r\nContent-Length: 2\r\n\r\nab").is_err());
-        let many = format!("GET / HTTP/1.1\r\n{}\r\n", "A: b\r\n".repeat(MAX_HEADERS + 1));
-        assert!(parse(&many).is_err());
-        let enough = format!("GET / HTTP/1.1\r\n{}\r\n", "A: b\r\n".repeat(MAX_HEADERS));
-        assert!(parse(&enough).is_ok());
-        assert!(parse("GET / HTTP/1.1\r\nContent-Length: lots\r\n\r\n").is_err());
-        assert!(parse("").is_err());
-        let long = format!("GET /{} HTTP/1.1\r\n\r\n", "a".repeat(MAX_LINE + 10));
-        assert!(parse(&long).is_err());
-    }
-
-    #[test]
-    fn a_response_carries_its_length() {
-        let mut out = Vec::new();
-        Response::error(400, "bad `dvx`")
-            .write_to(&mut out)
-            .expect("writes");
-        let text = String::from_utf8(out).expect("utf-8");
-        assert!(text.starts_with("HTTP/1.1 400 Bad Request\r\n"));
-        let body = r#"{"error":"bad `dvx`"}"#;
-        assert!(text.contains(&format!("Content-Length: {}\r\n", body.len())));
-        assert!(text.ends_with(body));
+    fn a_response_carries_its_status_type_and_hold() {
+        let mut r = Response::error(403, "no");
+        r.hold = Some(Duration::from_micros(1500));
+        let h = r.into_hyper();
+        assert_eq!(h.status(), 403);
+        assert_eq!(h.headers()[header::CONTENT_TYPE], "application/json");
+        assert_eq!(h.headers()["server-timing"], "hold;dur=1.500");
+        assert_eq!(
+            Response::html("<p>").into_hyper().headers().get("server-timing"),
+            None
+        );
     }
 }
