@@ -28,14 +28,18 @@ fn the_session_is_the_experiments_closed_loop() {
     let (gait, fit) = offline();
     let mut live = session();
     live.advance_by(60).expect("steps");
-    // The same planner, plant and start through `simulate` give the same states, bit for bit.
+    // The same planner, plant (the experiments' default physics) and start through `simulate`
+    // give the same states, bit for bit.
     let off = Offline {
         gait,
         value: &fit.value,
         restart_every_step: true,
     };
     let mut planner = off.planner(Controller::Ihmpc, 10).expect("planner");
-    let run = ht::simulate(&mut planner, &gait.hopper, &gait.cycle.states[0], 60, &[]).expect("run");
+    let plant = hp::PlantSettings::default()
+        .plant(gait.hopper.config())
+        .expect("plant");
+    let run = ht::simulate(&mut planner, &plant, &gait.cycle.states[0], 60, &[]).expect("run");
     assert_eq!(live.state(), &run.states[60]);
     let s = live.snapshot();
     assert_eq!(s.step, 60);

@@ -13,10 +13,10 @@
 //! pipeline's seed).
 
 use anyhow::Context;
+use ihmpc::model::Vector;
 use ihmpc_paper::experiments::hopper::GaitConfig;
 use ihmpc_paper::experiments::hopper_pipeline::{self as hp, PipelineConfig};
 use ihmpc_paper::experiments::hopper_trials::{self as ht, Controller, Criterion, RecoveryStart, Tally};
-use ihmpc::model::Vector;
 use ihmpc_paper::systems::hopper::{Hopper, NX};
 
 #[path = "support/env.rs"]

@@ -17,8 +17,8 @@
 //! `w sin(1.7 k)` on coordinate `k`, and print its distance to the cycle over the last period.
 
 use ihmpc::controller::IhmpcOptions;
-use ihmpc_paper::experiments::hopper::{self, GaitConfig, Tracking};
 use ihmpc::model::{Dynamics, RunningCost};
+use ihmpc_paper::experiments::hopper::{self, GaitConfig, Tracking};
 
 fn main() -> anyhow::Result<()> {
     let config: GaitConfig = match std::env::var("GAIT") {

@@ -32,11 +32,11 @@
 
 use ihmpc::controller::{CycleTerminal, Ihmpc, IhmpcOptions};
 use ihmpc::ddp::{ControlLimits, Ddp, DdpOptions, WarmStart};
+use ihmpc::model::{Dynamics, RunningCost, TerminalCost, Vector};
+use ihmpc::value::{self, ValueFitOptions, ValueModel};
 use ihmpc_paper::experiments::point2d::{self, Point2dConfig};
 use ihmpc_paper::mdp;
-use ihmpc::model::{Dynamics, RunningCost, TerminalCost, Vector};
 use ihmpc_paper::systems::point2d::Point2d;
-use ihmpc::value::{self, ValueFitOptions, ValueModel};
 use rayon::prelude::*;
 
 fn limits(p: &Point2d) -> ControlLimits<1> {

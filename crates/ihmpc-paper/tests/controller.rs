@@ -5,8 +5,8 @@
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::cycle::{InverseDynamicsOptions, LimitCycle, Ring};
 use ihmpc::model::{Dynamics, Vector};
-use ihmpc_paper::systems::lqr::Lqr;
 use ihmpc::value::{self, ValueFitOptions};
+use ihmpc_paper::systems::lqr::Lqr;
 
 /// A "cycle" of `n` points resting at the equilibrium of an LQR problem.
 fn rest_cycle<const NX: usize, const NU: usize>(sys: &Lqr<NX, NU>, n: usize) -> LimitCycle<NX, NU> {

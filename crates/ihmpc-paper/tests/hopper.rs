@@ -68,7 +68,13 @@ fn the_centre_of_mass_follows_the_discrete_parabola_exactly_while_the_chain_spin
         let g = h.config().gravity;
         for _ in 0..5 {
             let x0 = state(
-                [0.3, 1.5, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)],
+                [
+                    0.3,
+                    1.5,
+                    rng.random_range(-3.0..3.0),
+                    rng.random_range(-3.0..3.0),
+                    rng.random_range(-3.0..3.0),
+                ],
                 std::array::from_fn(|_| rng.random_range(-40.0..40.0)),
             );
             let u = Vector::<NU>::new(rng.random_range(-200.0..200.0), rng.random_range(-200.0..200.0));
@@ -99,14 +105,20 @@ fn momenta(h: &Hopper, x: &Vector<NX>) -> [f64; 3] {
     let mut pv = [[x[5], x[6]]; 4];
     for k in 0..3 {
         let l = segs[k].length;
-        pv[k + 1] = [pv[k][0] + l * phi[k].cos() * w[k], pv[k][1] - l * phi[k].sin() * w[k]];
+        pv[k + 1] = [
+            pv[k][0] + l * phi[k].cos() * w[k],
+            pv[k][1] - l * phi[k].sin() * w[k],
+        ];
     }
     let m: f64 = segs.iter().map(|s| s.mass).sum();
     let (mut px, mut pz, mut cx, mut cz) = (0.0, 0.0, 0.0, 0.0);
     let mut centre = [[0.0; 2]; 3];
     let mut vel = [[0.0; 2]; 3];
     for k in 0..3 {
-        centre[k] = [(pts[k][0] + pts[k + 1][0]) / 2.0, (pts[k][1] + pts[k + 1][1]) / 2.0];
+        centre[k] = [
+            (pts[k][0] + pts[k + 1][0]) / 2.0,
+            (pts[k][1] + pts[k + 1][1]) / 2.0,
+        ];
         vel[k] = [(pv[k][0] + pv[k + 1][0]) / 2.0, (pv[k][1] + pv[k + 1][1]) / 2.0];
         px += segs[k].mass * vel[k][0];
         pz += segs[k].mass * vel[k][1];
@@ -139,10 +151,19 @@ fn flight_conserves_linear_and_angular_momentum_whatever_the_torques() {
     let mut worst = [0.0f64; 2];
     for _ in 0..500 {
         let x = state(
-            [rng.random_range(-3.0..3.0), 5.0, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)],
+            [
+                rng.random_range(-3.0..3.0),
+                5.0,
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+            ],
             std::array::from_fn(|_| rng.random_range(-60.0..60.0)),
         );
-        let u = Vector::<NU>::new(rng.random_range(-2000.0..2000.0), rng.random_range(-2000.0..2000.0));
+        let u = Vector::<NU>::new(
+            rng.random_range(-2000.0..2000.0),
+            rng.random_range(-2000.0..2000.0),
+        );
         for (k, h) in [&conserving, &euler].into_iter().enumerate() {
             let a = momenta(h, &x);
             let b = momenta(h, &h.step(&x, &u));
@@ -156,7 +177,10 @@ fn flight_conserves_linear_and_angular_momentum_whatever_the_torques() {
             worst[k] = worst[k].max(err.into_iter().fold(0.0, f64::max));
         }
     }
-    println!("largest relative momentum error per step: conserving {:.2e}, Euler {:.2e}", worst[0], worst[1]);
+    println!(
+        "largest relative momentum error per step: conserving {:.2e}, Euler {:.2e}",
+        worst[0], worst[1]
+    );
     assert!(worst[0] < 1e-8, "{worst:?}");
     assert!(worst[1] > 1e-2, "{worst:?}");
 }
@@ -164,8 +188,16 @@ fn flight_conserves_linear_and_angular_momentum_whatever_the_torques() {
 /// The tumbling state of the 80 cm plant that gained 12 J in one step of the 20 ms model.
 fn twelve_joule_state() -> Vector<NX> {
     Vector::<NX>::from_column_slice(&[
-        1.3940990770294395, 0.8246969952921268, 2.992762992897771, 3.6255947285904977, -3.232476270519767,
-        0.5248853868911352, 0.5910368456103239, 6.003061828558066, 14.161237162297382, -11.100332782806769,
+        1.3940990770294395,
+        0.8246969952921268,
+        2.992762992897771,
+        3.6255947285904977,
+        -3.232476270519767,
+        0.5248853868911352,
+        0.5910368456103239,
+        6.003061828558066,
+        14.161237162297382,
+        -11.100332782806769,
     ])
 }
 
@@ -183,8 +215,14 @@ fn states_deep_in_the_ground_are_refused() {
     assert!(long.clearance(&x12) < -0.02);
     assert!(long.check_state(&x12, "state").is_err());
     // Standing on the ground, or a little in it, is accepted; a NaN is not.
-    assert!(h.check_state(&state([0.0, 0.07, 0.0, 0.0, 0.0], [0.0; 5]), "state").is_ok());
-    assert!(h.check_state(&state([0.0, 0.06, 0.0, 0.0, 0.0], [0.0; 5]), "state").is_ok());
+    assert!(
+        h.check_state(&state([0.0, 0.07, 0.0, 0.0, 0.0], [0.0; 5]), "state")
+            .is_ok()
+    );
+    assert!(
+        h.check_state(&state([0.0, 0.06, 0.0, 0.0, 0.0], [0.0; 5]), "state")
+            .is_ok()
+    );
     let e = h
         .check_state(&state([0.0, f64::NAN, 0.0, 0.0, 0.0], [0.0; 5]), "state")
         .unwrap_err()
@@ -217,14 +255,23 @@ fn tumbling_drops_gain_no_energy_on_either_top_length() {
         let mut worst: f64 = f64::NEG_INFINITY;
         for _ in 0..20 {
             let mut x = state(
-                [0.0, 0.0, rng.random_range(-3.2..3.2), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0)],
+                [
+                    0.0,
+                    0.0,
+                    rng.random_range(-3.2..3.2),
+                    rng.random_range(-3.0..3.0),
+                    rng.random_range(-3.0..3.0),
+                ],
                 std::array::from_fn(|_| rng.random_range(-3.0..3.0)),
             );
             x[1] += rng.random_range(0.1..1.0) - h.clearance(&x);
             let rise = largest_energy_rise(&h, &x, 100);
             let flight = largest_energy_rise(&h.clone().without_contact(), &x, 100).max(0.0);
             worst = worst.max(rise - flight);
-            assert!(rise <= flight + 1e-6 * h.energy(&x).abs(), "top {top}: rose {rise} J (flight alone {flight} J)");
+            assert!(
+                rise <= flight + 1e-6 * h.energy(&x).abs(),
+                "top {top}: rose {rise} J (flight alone {flight} J)"
+            );
         }
         println!("top {top} m: largest energy rise beyond the flight integrator's {worst:.3e} J");
     }
@@ -234,7 +281,10 @@ fn tumbling_drops_gain_no_energy_on_either_top_length() {
     x12[1] += 0.1 - long.clearance(&x12);
     let rise = largest_energy_rise(&long, &x12, 100);
     let flight = largest_energy_rise(&long.clone().without_contact(), &x12, 100).max(0.0);
-    assert!(rise <= flight + 1e-6 * long.energy(&x12).abs(), "{rise} J vs {flight} J in flight");
+    assert!(
+        rise <= flight + 1e-6 * long.energy(&x12).abs(),
+        "{rise} J vs {flight} J in flight"
+    );
 }
 
 #[test]
@@ -254,7 +304,8 @@ fn the_soft_contact_converges_in_the_physics_step() {
         out
     };
     let (a, b, c, d) = (run(10), run(20), run(40), run(160));
-    let dist = |p: &[Vector<NX>], q: &[Vector<NX>]| p.iter().zip(q).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    let dist =
+        |p: &[Vector<NX>], q: &[Vector<NX>]| p.iter().zip(q).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
     let errs = [dist(&a, &d), dist(&b, &d), dist(&c, &d)];
     println!("distance to 160 substeps at 10, 20, 40: {errs:?}");
     assert!(errs[1] < 0.7 * errs[0] && errs[2] < 0.7 * errs[1], "{errs:?}");
@@ -269,10 +320,15 @@ fn the_soft_contact_converges_in_the_physics_step() {
     let (g10, v10) = rest(10);
     let (g20, _) = rest(20);
     let (g40, v40) = rest(40);
-    println!("upright rest gap {g10:.5} m (10 substeps), {g20:.5} (20), {g40:.5} (40); vz {v10:.1e}, {v40:.1e}");
+    println!(
+        "upright rest gap {g10:.5} m (10 substeps), {g20:.5} (20), {g40:.5} (40); vz {v10:.1e}, {v40:.1e}"
+    );
     // First order: each halving of the step halves the change.
     let (d1, d2) = (g10 - g20, g20 - g40);
-    assert!(d1.abs() > 1e-6 && (d2 / d1 - 0.5).abs() < 0.2, "{g10} {g20} {g40}");
+    assert!(
+        d1.abs() > 1e-6 && (d2 / d1 - 0.5).abs() < 0.2,
+        "{g10} {g20} {g40}"
+    );
     assert!(v10.abs() < 1e-6 && v40.abs() < 1e-6);
 }
 
@@ -434,14 +490,21 @@ fn check_jacobians(h: &Hopper, x: &Vector<NX>, u: &Vector<NU>, what: &str) {
                 }
                 let d = (h.step(&xp, &up) - h.step(&xm, &um)) / (2.0 * e);
                 for r in 0..NX {
-                    let a = if c < NX { lin.fx[(r, c)] } else { lin.fu[(r, c - NX)] };
+                    let a = if c < NX {
+                        lin.fx[(r, c)]
+                    } else {
+                        lin.fu[(r, c - NX)]
+                    };
                     worst = worst.max((a - d[r]).abs());
                 }
             }
             worst
         })
         .fold(f64::INFINITY, f64::min);
-    assert!(err < 1e-6 * scale, "{what}: |jacobian err| {err:.2e} (scale {scale:.1})");
+    assert!(
+        err < 1e-6 * scale,
+        "{what}: |jacobian err| {err:.2e} (scale {scale:.1})"
+    );
 }
 
 #[test]

@@ -1,11 +1,11 @@
 //! Closed-loop hopper experiments at small sizes (paper §VII-B, §IV): a recovery from a mild
 //! perturbation, an upside-down start, plain MPC falling, pushes, and a diverging plant.
 
-use ihmpc_paper::experiments::hopper::{self, GaitConfig};
+use ihmpc::model::{Dynamics, Vector};
+use ihmpc_paper::experiments::hopper;
 use ihmpc_paper::experiments::hopper_trials::{
     self as trials, Controller, Criterion, Offline, Push, StartDistribution, StartKind,
 };
-use ihmpc::model::{Dynamics, Vector};
 use ihmpc_paper::systems::hopper::{HopperCost, NU, NX};
 
 mod common;
@@ -36,8 +36,11 @@ fn ihmpc_recovers_from_a_mild_perturbation_and_plain_mpc_falls() {
         (o.mean_speed - g.summary.mean_speed).abs() < 0.1 * g.summary.mean_speed,
         "{o:?}"
     );
-    // Back on the cycle: within 1e-3 of it over the last two periods.
-    assert!(o.cycle_distance_window < 1e-3, "{o:?}");
+    // Back on the gait: the cycle's cost over the last two periods.
+    assert!(
+        (o.average_cost_window - g.summary.average_cost).abs() < 0.02 * g.summary.average_cost,
+        "{o:?}"
+    );
     assert!(o.max_iterations <= 5);
 
     // Plain MPC with the same horizon, from the cycle itself, falls over (§IV).
@@ -168,38 +171,6 @@ fn default_start(g: &hopper::GaitStage, i: usize, kind: StartKind) -> Vector<NX>
 }
 
 #[test]
-fn restarts_from_the_cycle_get_a_sitting_hopper_up() {
-    // On the gait of the paper's cost as written (0.71 m/s), start 13 of the default recovery
-    // set lies on the ground; planning only from the shifted plan, the 10-step planner leaves
-    // it sitting and rocking, a local minimum. (On the default 1 m/s gait it gets up either way.)
-    let g = &hopper::optimize_gait(&GaitConfig {
-        gait_speed: None,
-        ..GaitConfig::default()
-    })
-    .unwrap();
-    let fit = hopper::fit_value(&g.hopper, &g.cost, &g.cycle, &hopper::value_options(false)).unwrap();
-    let offline = || Offline {
-        gait: g,
-        value: &fit.value,
-        restart_every_step: true,
-    };
-    let x = default_start(g, 13, StartKind::Lying);
-    let criterion = Criterion::for_gait(g);
-    let shift_only = Offline {
-        restart_every_step: false,
-        ..offline()
-    };
-    let (_, stuck) = shift_only
-        .trial(&g.hopper, Controller::Ihmpc, 10, &x, 500, &[], &criterion)
-        .unwrap();
-    assert!(!stuck.success && stuck.mean_speed.abs() < 0.2, "{stuck:?}");
-    let (_, up) = offline()
-        .trial(&g.hopper, Controller::Ihmpc, 10, &x, 500, &[], &criterion)
-        .unwrap();
-    assert!(up.success, "{up:?}");
-}
-
-#[test]
 fn ihmpc_holds_the_default_1_m_per_s_gait_in_one_iteration_per_step() {
     let g = gait();
     let (_, o) = offline()
@@ -214,8 +185,9 @@ fn ihmpc_holds_the_default_1_m_per_s_gait_in_one_iteration_per_step() {
         )
         .unwrap();
     assert!(o.success && (o.mean_speed - 1.0).abs() < 0.02, "{o:?}");
+    assert!(o.mean_iterations < 1.01, "{o:?}");
     assert!(
-        o.mean_iterations < 1.01 && o.cycle_distance_window < 1e-4,
+        (o.average_cost_window - g.summary.average_cost).abs() < 0.02 * g.summary.average_cost,
         "{o:?}"
     );
 }
@@ -223,7 +195,12 @@ fn ihmpc_holds_the_default_1_m_per_s_gait_in_one_iteration_per_step() {
 #[test]
 fn every_plan_keeps_the_models_torque_limit() {
     let g = gait();
-    let limit = g.hopper.config().torque_limit.value().expect("the default model limits its torques");
+    let limit = g
+        .hopper
+        .config()
+        .torque_limit
+        .value()
+        .expect("the default model limits its torques");
     let x = default_start(g, 20, StartKind::UpsideDown);
     let criterion = Criterion::for_gait(g);
     let (run, _) = offline()

@@ -1,8 +1,8 @@
 //! The average-cost MDP solver: against a problem with a known average cost, against plain
 //! relative value iteration, and on the 2D problem of §VII-A at a reduced grid.
 
-use ihmpc_paper::mdp::{Grid2, MdpSettings, cycle_distance, limit_cycle, solve};
 use ihmpc::model::{Dynamics, RunningCost, Vector};
+use ihmpc_paper::mdp::{Grid2, MdpSettings, cycle_distance, limit_cycle, solve};
 use ihmpc_paper::systems::point2d::{Point2d, periodic_optimum};
 
 /// A double integrator with a convex cost whose best equilibrium `(a, 0)` is a grid node.

@@ -4,12 +4,12 @@
 //! (docs/point2d.md, "IHMPC against the MDP").
 
 use ihmpc::ddp::{Ddp, WarmStart};
+use ihmpc::model::{Dynamics, Vector};
 use ihmpc_paper::experiments::point2d::{
     AGREEMENT_FRACTION, DISTANCE_BANDS, Point2dConfig, agreement_by_distance, distance_from_cycle,
     evaluate_policy_grid_with, ihmpc_policy_grid, policy_planner, run_cycle, run_mdp, run_value,
 };
 use ihmpc_paper::mdp::{self, ValueTerminal};
-use ihmpc::model::{Dynamics, Vector};
 
 #[test]
 fn horizon_12_is_limited_by_the_terminal_models_far_from_the_cycle() {

@@ -2,12 +2,17 @@
 //! models satisfy the backward step, and they satisfy the average-cost Bellman equation (7)
 //! near the cycle to third order in the distance from it.
 
-use ihmpc_paper::experiments::point2d::{Point2dConfig, closed_loop_radius, run_cycle, run_value};
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::{self, ValueFitOptions, ValueModel};
+use ihmpc_paper::experiments::point2d::{Point2dConfig, closed_loop_radius, run_cycle, run_value};
 
 /// `min_u [l(x,u) + model_{i+1}(f(x,u))]` by Newton's method on the scalar control.
-fn bellman_rhs(p: &ihmpc_paper::systems::point2d::Point2d, m: &ValueModel<2, 1>, i: usize, x: &Vector<2>) -> f64 {
+fn bellman_rhs(
+    p: &ihmpc_paper::systems::point2d::Point2d,
+    m: &ValueModel<2, 1>,
+    i: usize,
+    x: &Vector<2>,
+) -> f64 {
     let j = (i + 1) % m.len();
     let q = |u: f64| {
         let uu = Vector::<1>::new(u);

@@ -4,8 +4,8 @@
 
 use ihmpc::cycle::{InverseDynamicsOptions, LimitCycle, Ring};
 use ihmpc::model::{Matrix, Vector};
-use ihmpc_paper::systems::lqr::Lqr;
 use ihmpc::value::{self, ValueFitOptions};
+use ihmpc_paper::systems::lqr::Lqr;
 
 /// A "cycle" of `n` points resting at the equilibrium of an LQR problem.
 fn rest_cycle<const NX: usize, const NU: usize>(sys: &Lqr<NX, NU>, n: usize) -> LimitCycle<NX, NU> {

@@ -509,10 +509,21 @@ pub fn bench(a: &HopperBenchArgs) -> Result<()> {
     if let Some(python) = &a.mujoco {
         let out = std::process::Command::new(python)
             .arg(&a.mujoco_script)
-            .args(["--repeats", &a.repeats.to_string(), "--block", &a.block.to_string()])
+            .args([
+                "--repeats",
+                &a.repeats.to_string(),
+                "--block",
+                &a.block.to_string(),
+            ])
             .args(["--warmup", &a.warmup.to_string()])
             .output()
-            .with_context(|| format!("--mujoco: running {} {}", python.display(), a.mujoco_script.display()))?;
+            .with_context(|| {
+                format!(
+                    "--mujoco: running {} {}",
+                    python.display(),
+                    a.mujoco_script.display()
+                )
+            })?;
         if !out.status.success() {
             bail!(
                 "--mujoco: {} failed: {}",
@@ -542,8 +553,14 @@ fn draw(a: &DrawArgs) -> Result<()> {
     };
     let h = Hopper::new(cfg)?;
     let states = traj.state_vectors();
-    let figs =
-        ihmpc_paper::plot::hopper::draw_trajectory(&h, &states, traj.time_step, &a.out, a.frames, a.gif_stride)?;
+    let figs = ihmpc_paper::plot::hopper::draw_trajectory(
+        &h,
+        &states,
+        traj.time_step,
+        &a.out,
+        a.frames,
+        a.gif_stride,
+    )?;
     println!(
         "{}",
         json!({"png": figs.png, "svg": figs.svg, "gif": figs.gif, "states": states.len()})
@@ -628,7 +645,9 @@ fn run_one(a: &RunArgs) -> Result<()> {
         plant_config.torque_limit = t;
     }
     let plant = Hopper::new(plant_config).context("--plant-config")?;
-    plant.check_state(&start, "state").with_context(|| a.init.display().to_string())?;
+    plant
+        .check_state(&start, "state")
+        .with_context(|| a.init.display().to_string())?;
     let mut gait_config = ihmpc_paper::experiments::hopper::GaitConfig::default();
     a.task.apply(&mut gait_config);
     let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;

@@ -5,13 +5,13 @@
 //! Everything is deterministic and built from defaults ([`GaitConfig::default`]): the initial
 //! ring is a parametric guess ([`initial_ring`]), not a stored gait.
 
+use crate::systems::hopper::{Hopper, HopperConfig, HopperCost, NU, NX};
 use ihmpc::controller::{Ihmpc, IhmpcOptions};
 use ihmpc::cycle::{
     self, Closure, ControlDerivative, CycleOptions, CycleReport, InverseDynamicsOptions, LimitCycle, Ring,
 };
 use ihmpc::error::{Error, Result};
 use ihmpc::model::{Dynamics, RunningCost, Vector};
-use crate::systems::hopper::{Hopper, HopperConfig, HopperCost, NU, NX};
 use ihmpc::value::{self, FitReport, ValueFitOptions, ValueModel};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -48,7 +48,9 @@ pub struct GaitConfig {
     /// ratio `g` between the command `u` and the hinge torque, as actuators have, divides the
     /// weight on the torque by `g^2`.
     pub control_weight: f64,
-    /// Tolerance (m/s) of the calibration on [`GaitConfig::gait_speed`].
+    /// Tolerance (m/s) of the calibration on [`GaitConfig::gait_speed`] (default 0.01: the
+    /// released cycles stop at their iteration limits, and their speed responds to the target
+    /// with a scatter of a few mm/s, docs/hopper-ihmpc.md).
     pub gait_speed_tolerance: f64,
     /// Most released cycles the calibration may optimise.
     pub gait_speed_rounds: usize,
@@ -94,7 +96,7 @@ impl Default for GaitConfig {
             target_speed: 1.0,
             gait_speed: Some(1.0),
             control_weight: 0.01,
-            gait_speed_tolerance: 0.005,
+            gait_speed_tolerance: 0.01,
             gait_speed_rounds: 6,
             release_lambdas: (6..=9).map(|k| 10f64.powi(k)).collect(),
             stance_steps: 14,

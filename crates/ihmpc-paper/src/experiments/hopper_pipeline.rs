@@ -23,9 +23,9 @@ use super::hopper_trials::{
     Controller, Criterion, Offline, Outcome, PushSchedule, RecoveryStart, StartDistribution, StartKind,
     Tally, recovery_starts,
 };
+use crate::systems::hopper::{Hopper, HopperConfig, Integrator, NU, NX, Trajectory};
 use ihmpc::error::{Error, Result};
 use ihmpc::model::Vector;
-use crate::systems::hopper::{Hopper, HopperConfig, Integrator, NU, NX, Trajectory};
 use ihmpc::value::{FitReport, ValueModel};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

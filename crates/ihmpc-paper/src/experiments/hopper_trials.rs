@@ -13,11 +13,11 @@
 //! instead, and stay far below the paper's 50 ms.
 
 use super::hopper::{self as stages, AIRBORNE_CLEARANCE, GaitStage};
+use crate::systems::hopper::{Hopper, HopperCost, NU, NX};
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::ddp::ControlLimits;
 use ihmpc::error::{Error, Result};
 use ihmpc::model::{Dynamics, RunningCost, Vector};
-use crate::systems::hopper::{Hopper, HopperCost, NU, NX};
 use ihmpc::value::ValueModel;
 use rand::SeedableRng;
 use rand::rngs::StdRng;

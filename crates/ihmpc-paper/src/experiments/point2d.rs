@@ -12,14 +12,14 @@
 //! - `policies.json`: [`PolicyFile`], every policy map on the grid;
 //! - `policy.png`, `policy.svg`: the figure ([`crate::plot::policy`]).
 
+use crate::mdp::{self, CycleDistance, Grid2, MdpCycle, MdpSettings, MdpSolution};
+use crate::plot::policy::{CycleOverlay, draw_policy_panels};
+use crate::systems::point2d::{DEFAULT_PERIOD_STEPS, Point2d};
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::cycle::{self, CycleOptions, LimitCycle, Ring};
 use ihmpc::ddp::{ControlLimits, DdpOptions};
 use ihmpc::error::{Error, Result};
-use crate::mdp::{self, CycleDistance, Grid2, MdpCycle, MdpSettings, MdpSolution};
 use ihmpc::model::{Dynamics, RunningCost, Vector};
-use crate::plot::policy::{CycleOverlay, draw_policy_panels};
-use crate::systems::point2d::{DEFAULT_PERIOD_STEPS, Point2d};
 use ihmpc::value::{self, FitReport, ValueFitOptions, ValueModel};
 use indicatif::ProgressBar;
 use plotters::style::RGBColor;

@@ -26,10 +26,10 @@ mod grid;
 
 pub use grid::{Grid2, Stencil};
 
-use ihmpc::error::{Error, Result};
-use ihmpc::model::{Dynamics, Matrix, RunningCost, TerminalCost, Vector};
 use faer::linalg::solvers::Solve;
 use faer::sparse::{SparseColMat, Triplet};
+use ihmpc::error::{Error, Result};
+use ihmpc::model::{Dynamics, Matrix, RunningCost, TerminalCost, Vector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 

@@ -1,9 +1,9 @@
 //! Hopper figures: a filmstrip of poses (PNG and SVG, like the paper's Figs. 1, 4 and 5) and an
 //! animated GIF, drawn from a [`crate::systems::hopper::Trajectory`].
 
+use crate::systems::hopper::{Hopper, NX};
 use ihmpc::error::{Error, Result};
 use ihmpc::model::Vector;
-use crate::systems::hopper::{Hopper, NX};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};

@@ -2,8 +2,8 @@
 //! panel per policy (MDP, linear feedback, IHMPC with horizons 2 and 12), a shared colour
 //! scale with a colour bar, and limit cycles drawn over every panel.
 
-use ihmpc::error::{Error, Result};
 use crate::mdp::Grid2;
+use ihmpc::error::{Error, Result};
 use ihmpc::model::Vector;
 use plotters::coord::Shift;
 use plotters::prelude::*;

@@ -132,6 +132,10 @@ pub struct Ihmpc<D, C, const NX: usize, const NU: usize> {
     phase: usize,
     init: Vec<Vector<NU>>,
     scratch: Vec<Vector<NU>>,
+    /// The states of the rollout of `init` (valid when `init_rolled`) and of `scratch`.
+    init_states: Vec<Vector<NX>>,
+    scratch_states: Vec<Vector<NX>>,
+    init_rolled: bool,
     restart: bool,
 }
 
@@ -170,6 +174,9 @@ where
             hessian_scale: scale,
             init: vec![Vector::zeros(); options.horizon],
             scratch: vec![Vector::zeros(); options.horizon],
+            init_states: vec![Vector::zeros(); options.horizon + 1],
+            scratch_states: vec![Vector::zeros(); options.horizon + 1],
+            init_rolled: false,
             restart: options.restart_every_step,
             ddp,
             value,
@@ -227,7 +234,7 @@ where
                 self.pick_start(x, true);
                 self.solve_from_init(x)
             } else {
-                self.solve(x, None)
+                self.solve(x, WarmStart::Current)
             };
             warm.or_else(|_| self.cold_start(x))
         } else {
@@ -251,11 +258,22 @@ where
         self.solve_from_init(x)
     }
 
-    /// Solve from the controls in `self.init`.
+    /// Solve from the controls in `self.init` (from their rollout, if [`Self::pick_start`]
+    /// kept it).
     fn solve_from_init(&mut self, x: &Vector<NX>) -> Result<SolveSummary> {
         let init = std::mem::take(&mut self.init);
-        let s = self.solve(x, Some(&init));
+        let states = std::mem::take(&mut self.init_states);
+        let warm = if self.init_rolled {
+            WarmStart::Rollout {
+                states: &states,
+                controls: &init,
+            }
+        } else {
+            WarmStart::Controls(&init)
+        };
+        let s = self.solve(x, warm);
         self.init = init;
+        self.init_states = states;
         s
     }
 
@@ -267,12 +285,14 @@ where
         let n = self.value.len();
         let p = self.value.nearest(x, &self.weights);
         let mut best: Option<f64> = None;
+        self.init_rolled = false;
         for candidate in [Start::Current, Start::Feedback, Start::Cycle] {
             if candidate == Start::Current && !with_current {
                 continue;
             }
             let mut xi = *x;
             let mut total = 0.0;
+            self.scratch_states[0] = xi;
             for i in 0..self.scratch.len() {
                 let u = match candidate {
                     Start::Current => self.ddp.controls()[i],
@@ -286,6 +306,7 @@ where
                 self.scratch[i] = u;
                 total += self.cost.cost(&xi, &u);
                 xi = self.dynamics.step(&xi, &u);
+                self.scratch_states[i + 1] = xi;
                 if !(xi.iter().all(|v| v.is_finite()) && u.iter().all(|v| v.is_finite())) {
                     total = f64::INFINITY;
                     break;
@@ -300,6 +321,8 @@ where
             if total.is_finite() && best.is_none_or(|b| total < b) {
                 best = Some(total);
                 std::mem::swap(&mut self.init, &mut self.scratch);
+                std::mem::swap(&mut self.init_states, &mut self.scratch_states);
+                self.init_rolled = true;
             } else if best.is_none() && candidate == Start::Feedback {
                 self.init.copy_from_slice(&self.scratch);
             }
@@ -314,11 +337,7 @@ where
         }
     }
 
-    fn solve(&mut self, x: &Vector<NX>, init: Option<&[Vector<NU>]>) -> Result<SolveSummary> {
-        let warm = match init {
-            Some(us) => WarmStart::Controls(us),
-            None => WarmStart::Current,
-        };
+    fn solve(&mut self, x: &Vector<NX>, warm: WarmStart<'_, NX, NU>) -> Result<SolveSummary> {
         match self.terminal {
             Terminal::Value => {
                 let t = CycleTerminal {

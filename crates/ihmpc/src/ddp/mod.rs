@@ -383,11 +383,21 @@ pub struct SolveSummary {
 
 /// How [`Ddp::solve`] initialises its controls.
 #[derive(Clone, Copy, Debug)]
-pub enum WarmStart<'a, const NU: usize> {
+pub enum WarmStart<'a, const NX: usize, const NU: usize> {
     /// Use these controls (one per step of the horizon).
     Controls(&'a [Vector<NU>]),
     /// Reuse the workspace's current controls (after [`Ddp::shift`] in MPC).
     Current,
+    /// A trajectory the caller has already rolled out from `x0` with the same dynamics: the
+    /// controls (one per step, within the limits) and the `T + 1` states they reach. It is
+    /// taken as the nominal trajectory without stepping the dynamics again (an MPC that rolls
+    /// out several candidate starts and keeps the cheapest, [`crate::controller::Ihmpc`]).
+    Rollout {
+        /// The states `x(0) = x0, ..., x(T)`.
+        states: &'a [Vector<NX>],
+        /// The controls `u(0), ..., u(T - 1)`.
+        controls: &'a [Vector<NU>],
+    },
 }
 
 /// Longest horizon [`Ddp::new`] accepts (steps): a workspace of this many steps of a 10-state
@@ -689,7 +699,7 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
         cost: &C,
         terminal: &T,
         x0: &Vector<NX>,
-        warm: WarmStart<'_, NU>,
+        warm: WarmStart<'_, NX, NU>,
     ) -> Result<SolveSummary>
     where
         D: Dynamics<NX, NU> + ?Sized,
@@ -719,8 +729,25 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
                 self.us_new.copy_from_slice(&us);
                 self.us = us;
             }
+            WarmStart::Rollout { states, controls } => {
+                if controls.len() != self.horizon || states.len() != self.horizon + 1 {
+                    return Err(Error::Dimension {
+                        field: "warm start rollout".into(),
+                        expected: self.horizon,
+                        got: controls.len(),
+                    });
+                }
+                if !(states.iter().all(all_finite) && controls.iter().all(all_finite)) || states[0] != *x0 {
+                    return Err(Error::NonFinite(
+                        "warm start rollout (non-finite, or not starting at x0)".into(),
+                    ));
+                }
+                self.us_new.copy_from_slice(controls);
+                self.xs_new.copy_from_slice(states);
+            }
         }
-        if !self.rollout_new(dynamics, x0) {
+        let rolled = matches!(warm, WarmStart::Rollout { .. });
+        if !rolled && !self.rollout_new(dynamics, x0) {
             return Err(Error::NonFinite(
                 "initial rollout: the dynamics returned a non-finite state".into(),
             ));

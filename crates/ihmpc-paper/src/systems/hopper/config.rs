@@ -175,7 +175,10 @@ impl TorqueLimit {
             return Ok(TorqueLimit::Unlimited);
         }
         let v: f64 = t.parse().map_err(|_| {
-            Error::invalid("torque_limit", format!("must be a positive number of N m or \"unlimited\", got {t:?}"))
+            Error::invalid(
+                "torque_limit",
+                format!("must be a positive number of N m or \"unlimited\", got {t:?}"),
+            )
         })?;
         TorqueLimit::Limit(v).validated()
     }
@@ -222,7 +225,9 @@ impl<'de> Deserialize<'de> for TorqueLimit {
                 if v == "unlimited" {
                     Ok(TorqueLimit::Unlimited)
                 } else {
-                    Err(E::custom(format!("expected a number of N m or \"unlimited\", got {v:?}")))
+                    Err(E::custom(format!(
+                        "expected a number of N m or \"unlimited\", got {v:?}"
+                    )))
                 }
             }
             fn visit_unit<E: serde::de::Error>(self) -> std::result::Result<TorqueLimit, E> {
@@ -431,7 +436,10 @@ impl HopperConfig {
         if !(self.contact_time_constant.is_finite() && self.contact_time_constant >= 0.0) {
             return Err(Error::invalid(
                 "contact_time_constant",
-                format!("must be finite and non-negative (0: impulse time stepping), got {}", self.contact_time_constant),
+                format!(
+                    "must be finite and non-negative (0: impulse time stepping), got {}",
+                    self.contact_time_constant
+                ),
             ));
         }
         if !(self.contact_damping.is_finite() && self.contact_damping >= 0.0) {

@@ -30,12 +30,19 @@
 //! they are linear invariants of `(Q, P)` that the integrator updates exactly.
 //!
 //! # One substep of length `h`
-//! 1. Flight prediction: the classical fourth-order Runge-Kutta method on Hamilton's equations
-//!    (gravity, hinge torques, hinge limits), with `P_X`, `P_Z` and `L` advanced by their exact
-//!    solutions (constant, `-m g h`, constant).
+//! 1. Flight prediction, symplectic Euler ([`Chain::kick_drift`]): the momenta kicked by `h`
+//!    times the forces at the start configuration and the kicked velocities (implicit in the
+//!    two hinge momenta, solved by Newton's method), `P_X`, `P_Z` and `L` advanced by their
+//!    exact solutions (constant, `-m g h`, constant); then the configuration drifted by `h`
+//!    with the kicked velocities. (Explicit momentum Euler drifts in energy about ten times
+//!    more; the classical Runge-Kutta method with impulse contact does not hold a body at
+//!    rest, docs/physics.md.)
 //! 2. Contact at the predicted configuration `Q_f`: the stochastic LCP of [`super::contact`]
 //!    with rows `J_e = J_n +/- mu J_t` at `Q_f`, Delassus matrix `A = J M(Q_f)^-1 J^T` and
-//!    `b_e = gap(Q_f) / h +/- mu J_t Qdot_f`: the gap is evaluated exactly where the step ends
+//!    `b_e = gap(Q_f) / tau + beta J_n Qdot_f +/- mu J_t Qdot_f` (soft contact of time
+//!    constant `tau` and damping `beta`; `tau = h`, `beta = 0` for impulse stepping, with
+//!    `kappa = tau / h` in the rows' smoothing, [`super::contact::Problem::kappa`]): the gap is
+//!    evaluated exactly where the step ends
 //!    (not linearised over the step), and the row velocity is the one the contact point would
 //!    have at the end of the step, as in Anitescu-Potra time stepping.
 //! 3. The impulses `s` act on the momenta, `P+ = P_f + J^T s`, and move the configuration as
@@ -46,27 +53,11 @@
 //! kinematics are the integrator's own.
 
 use super::config::JointLimits;
+use super::dual::Real;
 use super::dynamics::{self, NC, NQ, Params, SPHERES};
-use num_dual::{DualNum, DualSVec64};
 
 /// Newton iterations of the implicit kick at most (it converges in 2-4).
 const KICK_ITERATIONS: usize = 20;
-
-/// The scalars of the step: reals for the step, dual numbers in the 12 directions `(x, u)` for
-/// its Jacobian.
-pub trait Scalar: DualNum<Primitive = f64> + Copy {
-    /// Whether the scalar carries derivatives (then the solutions of the step's implicit
-    /// equations get theirs by the implicit-function theorem).
-    const TANGENT: bool;
-}
-
-impl Scalar for f64 {
-    const TANGENT: bool = false;
-}
-
-impl Scalar for DualSVec64<12> {
-    const TANGENT: bool = true;
-}
 
 /// Generalised coordinates and momenta `(Q, P)` (10 entries: `X, Z, theta0, theta1, theta2,
 /// P_X, P_Z, L, P_theta1, P_theta2`).
@@ -141,7 +132,9 @@ impl Chain {
                     .sum();
             }
         }
-        let point = std::array::from_fn(|pt| std::array::from_fn(|j| if j < pt { p.length[j] } else { 0.0 } - abar[j]));
+        let point = std::array::from_fn(|pt| {
+            std::array::from_fn(|j| if j < pt { p.length[j] } else { 0.0 } - abar[j])
+        });
         Chain {
             mass,
             gravity: p.gravity,
@@ -155,7 +148,7 @@ impl Chain {
     }
 
     /// `(sin, cos)` of the angle differences of the angles `theta` ([`Relative`]).
-    pub fn relative<D: DualNum<Primitive = f64> + Copy>(&self, theta: &[D; 3]) -> Relative<D> {
+    pub fn relative<D: Real>(&self, theta: &[D; 3]) -> Relative<D> {
         let (s1, c1) = theta[1].sin_cos();
         let (s2, c2) = theta[2].sin_cos();
         let (s12, c12) = (theta[1] + theta[2]).sin_cos();
@@ -163,7 +156,7 @@ impl Chain {
     }
 
     /// `(sin phi_j, cos phi_j)` of the absolute segment angles of the angles `theta`.
-    pub fn absolute<D: DualNum<Primitive = f64> + Copy>(&self, theta: &[D; 3]) -> [(D, D); 3] {
+    pub fn absolute<D: Real>(&self, theta: &[D; 3]) -> [(D, D); 3] {
         let phi1 = theta[0] + theta[1];
         let phi2 = phi1 + theta[2];
         [theta[0].sin_cos(), phi1.sin_cos(), phi2.sin_cos()]
@@ -171,7 +164,7 @@ impl Chain {
 
     /// The mass matrix of the angles `(theta0, theta1, theta2)`, `M' = T^T M_phi T` with
     /// `T[j][a] = [a <= j]` (`omega = T thetadot`); it depends on the hinge angles only.
-    pub fn angle_mass<D: DualNum<Primitive = f64> + Copy>(&self, rel: &Relative<D>) -> [[D; 3]; 3] {
+    pub fn angle_mass<D: Real>(&self, rel: &Relative<D>) -> [[D; 3]; 3] {
         let b = &self.b;
         let c01 = rel[0].1 * b[0][1];
         let c12 = rel[1].1 * b[1][2];
@@ -200,7 +193,7 @@ impl Chain {
     }
 
     /// `dT/dtheta_a` at fixed angular rates for the hinges `a = 1, 2`: `sum_{j >= a} G_j`.
-    fn hinge_forces<D: DualNum<Primitive = f64> + Copy>(&self, rel: &Relative<D>, thetadot: &[D; 3]) -> [D; 2] {
+    fn hinge_forces<D: Real>(&self, rel: &Relative<D>, thetadot: &[D; 3]) -> [D; 2] {
         let w0 = thetadot[0];
         let w1 = w0 + thetadot[1];
         let w2 = w1 + thetadot[2];
@@ -216,13 +209,13 @@ impl Chain {
     }
 
     /// `thetadot = M'^-1 P_theta` from the Cholesky factor `l` of `M'`.
-    pub fn angle_rates<D: DualNum<Primitive = f64> + Copy>(&self, l: &[[D; 3]; 3], p: &[D; 3]) -> [D; 3] {
+    pub fn angle_rates<D: Real>(&self, l: &[[D; 3]; 3], p: &[D; 3]) -> [D; 3] {
         dynamics::cholesky_solve(l, p)
     }
 
     /// Hamilton's equations `d(Q, P)/dt` at `y` with hinge torques `u` (the hinge-limit
     /// torques included).
-    pub fn rate<D: DualNum<Primitive = f64> + Copy>(&self, y: &Phase<D>, u: &[D; 2]) -> Phase<D> {
+    pub fn rate<D: Real>(&self, y: &Phase<D>, u: &[D; 2]) -> Phase<D> {
         let l = dynamics::cholesky(&self.angle_mass(&self.relative(&[y[2], y[3], y[4]])));
         let (thetadot, tau) = self.hinge_momentum_rates(y, &l, u);
         let z = D::zero();
@@ -243,12 +236,7 @@ impl Chain {
     /// The angle rates at `y` (Cholesky factor `l` of its angles' mass matrix) and
     /// `dP_theta_a/dt` of the two hinges: `dT/dtheta_a` plus the torques `u` and the hinge
     /// limits'.
-    fn hinge_momentum_rates<D: DualNum<Primitive = f64> + Copy>(
-        &self,
-        y: &Phase<D>,
-        l: &[[D; 3]; 3],
-        u: &[D; 2],
-    ) -> ([D; 3], [D; 2]) {
+    fn hinge_momentum_rates<D: Real>(&self, y: &Phase<D>, l: &[[D; 3]; 3], u: &[D; 2]) -> ([D; 3], [D; 2]) {
         let theta = [y[2], y[3], y[4]];
         let thetadot = self.angle_rates(l, &[y[7], y[8], y[9]]);
         let g = self.hinge_forces(&self.relative(&theta), &thetadot);
@@ -261,12 +249,7 @@ impl Chain {
         (thetadot, tau)
     }
 
-    fn limit_torques<D: DualNum<Primitive = f64> + Copy>(
-        &self,
-        l: &JointLimits,
-        theta: &[D; 3],
-        thetadot: &[D; 3],
-    ) -> ([D; 2], D) {
+    fn limit_torques<D: Real>(&self, l: &JointLimits, theta: &[D; 3], thetadot: &[D; 3]) -> ([D; 2], D) {
         let z = D::zero();
         dynamics::limit_torques(
             l,
@@ -280,7 +263,7 @@ impl Chain {
     /// in the two hinge momenta, [`Chain::kick`]), with the linear invariants advanced by their
     /// exact solutions (`P_X` and `L` unchanged, `P_Z` by `-m g h`); then the configuration
     /// drifted by `h` with the kicked velocities `M(Q)^-1 P_f`.
-    pub fn kick_drift<D: Scalar>(&self, y: &Phase<D>, u: &[D; 2], h: f64) -> Drift<D> {
+    pub fn kick_drift<D: Real>(&self, y: &Phase<D>, u: &[D; 2], h: f64) -> Drift<D> {
         let theta = [y[2], y[3], y[4]];
         let rel = self.relative(&theta);
         let chol = dynamics::cholesky(&self.angle_mass(&rel));
@@ -303,7 +286,7 @@ impl Chain {
     /// method on the reals from the explicit kick, with the analytic Jacobian
     /// [`Chain::kick_jacobian`]; for dual numbers, one Newton correction at the root gives its
     /// derivatives (implicit-function theorem).
-    fn kick<D: Scalar>(
+    fn kick<D: Real>(
         &self,
         theta: &[D; 3],
         rel: &Relative<D>,
@@ -312,7 +295,11 @@ impl Chain {
         u: &[D; 2],
         h: f64,
     ) -> [D; 2] {
-        let (th, rl, ch) = (theta.map(|v| v.re()), rel.map(|(a, b)| (a.re(), b.re())), chol.map(|r| r.map(|v| v.re())));
+        let (th, rl, ch) = (
+            theta.map(|v| v.re()),
+            rel.map(|(a, b)| (a.re(), b.re())),
+            chol.map(|r| r.map(|v| v.re())),
+        );
         let (pr, ur) = (p0.map(|v| v.re()), u.map(|v| v.re()));
         let explicit = self.kick_residual(&th, &rl, &ch, &pr, &ur, &[pr[1], pr[2]], h);
         let mut p = [pr[1] - explicit[0], pr[2] - explicit[1]];
@@ -338,7 +325,14 @@ impl Chain {
     /// `dr/dp` of the kick's residual at the angle momenta `pa = (L, p)`:
     /// `I - h (dtau/dthetadot) M'^-1[:, 1..3]`, `tau` bilinear in the absolute rates
     /// `omega = T thetadot` (plus the hinge limits' damping).
-    fn kick_jacobian(&self, theta: &[f64; 3], rel: &Relative<f64>, chol: &[[f64; 3]; 3], pa: &[f64; 3], h: f64) -> [[f64; 2]; 2] {
+    fn kick_jacobian(
+        &self,
+        theta: &[f64; 3],
+        rel: &Relative<f64>,
+        chol: &[[f64; 3]; 3],
+        pa: &[f64; 3],
+        h: f64,
+    ) -> [[f64; 2]; 2] {
         let td = self.angle_rates(chol, pa);
         let w = [td[0], td[0] + td[1], td[0] + td[1] + td[2]];
         let b = &self.b;
@@ -378,7 +372,7 @@ impl Chain {
 
     /// The kick's residual `r(p)` of [`Chain::kick`].
     #[allow(clippy::too_many_arguments)]
-    fn kick_residual<E: DualNum<Primitive = f64> + Copy>(
+    fn kick_residual<E: Real>(
         &self,
         theta: &[E; 3],
         rel: &Relative<E>,
@@ -400,18 +394,22 @@ impl Chain {
     }
 
     /// The generalised velocities `Qdot = dH/dP` at `y`.
-    pub fn velocities<D: DualNum<Primitive = f64> + Copy>(&self, y: &Phase<D>) -> [D; NQ] {
+    pub fn velocities<D: Real>(&self, y: &Phase<D>) -> [D; NQ] {
         let l = dynamics::cholesky(&self.angle_mass(&self.relative(&[y[2], y[3], y[4]])));
         let w = self.angle_rates(&l, &[y[7], y[8], y[9]]);
         [y[5] / self.mass, y[6] / self.mass, w[0], w[1], w[2]]
     }
 
     /// `(Q, P)` of the state `x = (q, dq/dt)` in the documented layout.
-    pub fn to_phase<D: DualNum<Primitive = f64> + Copy>(&self, x: &[D; 2 * NQ]) -> Phase<D> {
+    pub fn to_phase<D: Real>(&self, x: &[D; 2 * NQ]) -> Phase<D> {
         let theta = [x[2], x[3], x[4]];
         let thetadot = [x[7], x[8], x[9]];
         let abs = self.absolute(&theta);
-        let w = [thetadot[0], thetadot[0] + thetadot[1], thetadot[0] + thetadot[1] + thetadot[2]];
+        let w = [
+            thetadot[0],
+            thetadot[0] + thetadot[1],
+            thetadot[0] + thetadot[1] + thetadot[2],
+        ];
         let mut y = [D::zero(); 2 * NQ];
         let (mut cx, mut cz, mut vx, mut vz) = (x[0], x[1], x[5], x[6]);
         for j in 0..3 {
@@ -440,7 +438,7 @@ impl Chain {
     }
 
     /// The state `(q, dq/dt)` in the documented layout of `(Q, P)`.
-    pub fn from_phase<D: DualNum<Primitive = f64> + Copy>(&self, y: &Phase<D>) -> [D; 2 * NQ] {
+    pub fn from_phase<D: Real>(&self, y: &Phase<D>) -> [D; 2 * NQ] {
         let abs = self.absolute(&[y[2], y[3], y[4]]);
         let v = self.velocities(y);
         let w = [v[2], v[2] + v[3], v[2] + v[3] + v[4]];
@@ -459,14 +457,14 @@ impl Chain {
     pub fn energy(&self, y: &Phase<f64>) -> f64 {
         let v = self.velocities(y);
         let kinetic = 0.5 * (0..NQ).map(|i| v[i] * y[5 + i]).sum::<f64>();
-        let spring = self
-            .limits
-            .map_or(0.0, |l| self.limit_torques(&l, &[y[2], y[3], y[4]], &[v[2], v[3], v[4]]).1);
+        let spring = self.limits.map_or(0.0, |l| {
+            self.limit_torques(&l, &[y[2], y[3], y[4]], &[v[2], v[3], v[4]]).1
+        });
         kinetic + self.mass * self.gravity * y[1] + spring
     }
 
     /// The contact geometry of sphere `k` (index into [`SPHERES`]) at `y`.
-    pub fn sphere<D: DualNum<Primitive = f64> + Copy>(&self, y: &Phase<D>, abs: &[(D, D); 3], k: usize) -> SphereRow<D> {
+    pub fn sphere<D: Real>(&self, y: &Phase<D>, abs: &[(D, D); 3], k: usize) -> SphereRow<D> {
         let (pt, seg) = SPHERES[k];
         let c = &self.point[pt];
         let z = D::zero();
@@ -500,7 +498,7 @@ impl Chain {
 }
 
 /// Solve the 2x2 system `a x = b` (Cramer's rule); `b` holds reals or dual numbers.
-fn solve2<D: DualNum<Primitive = f64> + Copy>(a: &[[f64; 2]; 2], b: &[D; 2]) -> [D; 2] {
+fn solve2<D: Real>(a: &[[f64; 2]; 2], b: &[D; 2]) -> [D; 2] {
     let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
     [
         (b[0] * a[1][1] - b[1] * a[0][1]) / det,
@@ -540,7 +538,12 @@ mod tests {
             let y = chain.to_phase(&x);
             let back = chain.from_phase(&y);
             for i in 0..2 * NQ {
-                assert!((back[i] - x[i]).abs() < 1e-12 * (1.0 + x[i].abs()), "{i}: {} vs {}", back[i], x[i]);
+                assert!(
+                    (back[i] - x[i]).abs() < 1e-12 * (1.0 + x[i].abs()),
+                    "{i}: {} vs {}",
+                    back[i],
+                    x[i]
+                );
             }
             // Energy against the joint-space model of `dynamics`.
             let q: [f64; NQ] = std::array::from_fn(|i| x[i]);
@@ -595,13 +598,23 @@ mod tests {
             let acc = dynamics::cholesky_solve(&dynamics::cholesky(&t.mass), &t.tau);
             let e = 1e-6;
             let along = |s: f64| -> [f64; 2 * NQ] {
-                std::array::from_fn(|i| if i < NQ { x[i] + s * (v[i] + 0.5 * s * acc[i]) } else { x[i] + s * acc[i - NQ] })
+                std::array::from_fn(|i| {
+                    if i < NQ {
+                        x[i] + s * (v[i] + 0.5 * s * acc[i])
+                    } else {
+                        x[i] + s * acc[i - NQ]
+                    }
+                })
             };
             let (yp, ym) = (chain.to_phase(&along(e)), chain.to_phase(&along(-e)));
             let r = chain.rate(&chain.to_phase(&x), &u);
             for i in 0..2 * NQ {
                 let d = (yp[i] - ym[i]) / (2.0 * e);
-                assert!((d - r[i]).abs() < 1e-5 * (1.0 + r[i].abs()), "component {i}: {d} vs {}", r[i]);
+                assert!(
+                    (d - r[i]).abs() < 1e-5 * (1.0 + r[i].abs()),
+                    "component {i}: {d} vs {}",
+                    r[i]
+                );
             }
         }
     }

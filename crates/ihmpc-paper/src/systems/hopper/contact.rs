@@ -29,6 +29,7 @@
 //! always), with a backtracking line search on `G` whose first trial is capped at ten times the
 //! problem's velocity scale, to `|grad G| < 1e-12 m/s`.
 
+use super::dual::Real;
 use nalgebra::{SMatrix, SVector};
 
 /// Rows: two per contact candidate.
@@ -133,7 +134,7 @@ pub fn cholesky_leading(k: &mut SMatrix<f64, MAX_ROWS, MAX_ROWS>, m: usize) -> b
 
 /// Solve `L L^T y = b` in place for the leading `m` entries of `b`, `L` from
 /// [`cholesky_leading`]; `b` holds reals or dual numbers (the solve is linear in `b`).
-pub fn solve_leading<D: num_dual::DualNum<Primitive = f64> + Copy>(l: &SMatrix<f64, MAX_ROWS, MAX_ROWS>, m: usize, b: &mut [D]) {
+pub fn solve_leading<D: Real>(l: &SMatrix<f64, MAX_ROWS, MAX_ROWS>, m: usize, b: &mut [D]) {
     for i in 0..m {
         let mut s = b[i];
         for p in 0..i {

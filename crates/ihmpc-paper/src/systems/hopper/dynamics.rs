@@ -1,5 +1,5 @@
 //! Rigid-body terms of the planar three-capsule chain, generic over the scalar so that the
-//! same code gives values (`f64`) and exact first derivatives (`num_dual` dual numbers).
+//! same code gives values (`f64`) and exact first derivatives ([`Tangent`](super::dual::Tangent) dual numbers).
 //!
 //! Generalised coordinates `q = (x, z, theta0, theta1, theta2)`: `(x, z)` is the centre of the
 //! foot's lower end sphere, `theta0` the foot's angle from the vertical, `theta1`, `theta2` the
@@ -8,7 +8,7 @@
 //! right-handed frame `(x, y, z)`, which tilts the segment towards `+x`.
 
 use super::config::{JointLimits, Segment};
-use num_dual::DualNum;
+use super::dual::Real;
 
 /// Number of generalised coordinates.
 pub const NQ: usize = 5;
@@ -51,7 +51,7 @@ impl Params {
 /// Overshoot of `theta` past `[lo, hi]` as `(r, R, a)`: the C1 ramp `r` (a parabola over the
 /// first `w` radians, then linear), its integral `R` and the smoothstep activation `a`, each
 /// signed so that `r > 0` above `hi` and `r < 0` below `lo` ([`JointLimits`]).
-pub fn overshoot<D: DualNum<Primitive = f64> + Copy>(theta: D, lo: f64, hi: f64, w: f64) -> (D, D, D) {
+pub fn overshoot<D: Real>(theta: D, lo: f64, hi: f64, w: f64) -> (D, D, D) {
     let (p, sign) = if theta.re() > hi {
         (theta - hi, 1.0)
     } else if theta.re() < lo {
@@ -77,11 +77,7 @@ pub fn overshoot<D: DualNum<Primitive = f64> + Copy>(theta: D, lo: f64, hi: f64,
 }
 
 /// Torques of the soft hinge limits on `(theta1, theta2)` and their spring energy (J).
-pub fn limit_torques<D: DualNum<Primitive = f64> + Copy>(
-    limits: &JointLimits,
-    q: &[D; NQ],
-    v: &[D; NQ],
-) -> ([D; 2], D) {
+pub fn limit_torques<D: Real>(limits: &JointLimits, q: &[D; NQ], v: &[D; NQ]) -> ([D; 2], D) {
     let mut tau = [D::zero(); 2];
     let mut energy = D::zero();
     for (j, range) in [limits.ankle, limits.knee].into_iter().enumerate() {
@@ -110,7 +106,7 @@ pub struct Kinematics<D> {
 }
 
 /// Forward kinematics (positions and Jacobians) at `q`.
-pub fn kinematics<D: DualNum<Primitive = f64> + Copy>(p: &Params, q: &[D; NQ]) -> Kinematics<D> {
+pub fn kinematics<D: Real>(p: &Params, q: &[D; NQ]) -> Kinematics<D> {
     let z = D::zero();
     let phi0 = q[2];
     let phi1 = phi0 + q[3];
@@ -156,7 +152,7 @@ pub fn kinematics<D: DualNum<Primitive = f64> + Copy>(p: &Params, q: &[D; NQ]) -
 }
 
 /// Absolute angular rates `d phi_k / dt`.
-pub fn angular_rates<D: DualNum<Primitive = f64> + Copy>(v: &[D; NQ]) -> [D; 3] {
+pub fn angular_rates<D: Real>(v: &[D; NQ]) -> [D; 3] {
     let w0 = v[2];
     let w1 = w0 + v[3];
     [w0, w1, w1 + v[4]]
@@ -175,12 +171,7 @@ pub struct Terms<D> {
 }
 
 /// Mass matrix and generalised forces (Lagrangian mechanics of the planar chain).
-pub fn terms<D: DualNum<Primitive = f64> + Copy>(
-    p: &Params,
-    q: &[D; NQ],
-    v: &[D; NQ],
-    u: &[D; 2],
-) -> Terms<D> {
+pub fn terms<D: Real>(p: &Params, q: &[D; NQ], v: &[D; NQ], u: &[D; 2]) -> Terms<D> {
     let kin = kinematics(p, q);
     let w = angular_rates(v);
     let z = D::zero();
@@ -230,7 +221,7 @@ pub fn terms<D: DualNum<Primitive = f64> + Copy>(
 }
 
 /// Cholesky factor `L` (lower) of a symmetric positive definite `N x N` matrix.
-pub fn cholesky<D: DualNum<Primitive = f64> + Copy, const N: usize>(a: &[[D; N]; N]) -> [[D; N]; N] {
+pub fn cholesky<D: Real, const N: usize>(a: &[[D; N]; N]) -> [[D; N]; N] {
     let mut l = [[D::zero(); N]; N];
     for j in 0..N {
         let mut d = a[j][j];
@@ -252,7 +243,7 @@ pub fn cholesky<D: DualNum<Primitive = f64> + Copy, const N: usize>(a: &[[D; N];
 }
 
 /// Solve `L y = b` (forward substitution).
-pub fn forward_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[D; N]; N], b: &[D; N]) -> [D; N] {
+pub fn forward_solve<D: Real, const N: usize>(l: &[[D; N]; N], b: &[D; N]) -> [D; N] {
     let mut y = *b;
     for i in 0..N {
         let mut s = y[i];
@@ -265,7 +256,7 @@ pub fn forward_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[D
 }
 
 /// Solve `L^T x = y` (backward substitution).
-pub fn backward_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[D; N]; N], y: &[D; N]) -> [D; N] {
+pub fn backward_solve<D: Real, const N: usize>(l: &[[D; N]; N], y: &[D; N]) -> [D; N] {
     let mut y = *y;
     for i in (0..N).rev() {
         let mut s = y[i];
@@ -278,7 +269,7 @@ pub fn backward_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[
 }
 
 /// Solve `L L^T x = b`.
-pub fn cholesky_solve<D: DualNum<Primitive = f64> + Copy, const N: usize>(l: &[[D; N]; N], b: &[D; N]) -> [D; N] {
+pub fn cholesky_solve<D: Real, const N: usize>(l: &[[D; N]; N], b: &[D; N]) -> [D; N] {
     backward_solve(l, &forward_solve(l, b))
 }
 
@@ -295,11 +286,7 @@ pub struct ContactRow<D> {
 }
 
 /// The contact candidate `k` (index into [`SPHERES`]).
-pub fn contact_row<D: DualNum<Primitive = f64> + Copy>(
-    p: &Params,
-    kin: &Kinematics<D>,
-    k: usize,
-) -> ContactRow<D> {
+pub fn contact_row<D: Real>(p: &Params, kin: &Kinematics<D>, k: usize) -> ContactRow<D> {
     let (pt, seg) = SPHERES[k];
     let r = p.radius[seg];
     let mut jt = kin.jp[pt][0];

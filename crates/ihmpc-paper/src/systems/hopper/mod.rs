@@ -34,6 +34,7 @@ pub mod config;
 pub mod conserving;
 pub mod contact;
 pub mod cost;
+pub mod dual;
 pub mod dynamics;
 pub mod trajectory;
 
@@ -44,13 +45,13 @@ pub use config::{
 pub use cost::HopperCost;
 pub use trajectory::Trajectory;
 
+use conserving::{Chain, Phase};
+use contact::{MAX_ROWS, Problem};
+use dual::{Real, Tangent};
+use dynamics::{NC, NQ, Params, SPHERES};
 use ihmpc::error::Result;
 use ihmpc::model::{Dynamics, Linearization, Matrix, Vector};
-use conserving::{Chain, Phase, Scalar};
-use contact::{MAX_ROWS, Problem};
-use dynamics::{NC, NQ, Params, SPHERES};
 use nalgebra::{SMatrix, SVector};
-use num_dual::{Derivative, DualNum, DualSVec64};
 use serde::Serialize;
 
 /// State dimension.
@@ -212,7 +213,7 @@ pub struct Hopper {
 /// The two edge rows `J_n +/- mu J_t` of one sphere's friction cone and their velocities
 /// `b = gap / tau + beta J_n qdot +/- mu J_t qdot` (the free row velocities of the contact
 /// solve; `tau` the substep and `beta = 0` for impulse time stepping).
-fn edge_rows<D: Scalar>(
+fn edge_rows<D: Real>(
     row: &conserving::SphereRow<D>,
     qdot: &[D; NQ],
     mu: f64,
@@ -339,11 +340,7 @@ impl Hopper {
     }
 
     /// Centre of mass and its velocity, generic over the scalar.
-    pub fn com_generic<D: DualNum<Primitive = f64> + Copy>(
-        &self,
-        q: &[D; NQ],
-        v: &[D; NQ],
-    ) -> ([D; 2], [D; 2]) {
+    pub fn com_generic<D: Real>(&self, q: &[D; NQ], v: &[D; NQ]) -> ([D; 2], [D; 2]) {
         let kin = dynamics::kinematics(&self.params, q);
         let mt = self.total_mass();
         let mut p = [D::zero(); 2];
@@ -365,9 +362,8 @@ impl Hopper {
     /// Centre-of-mass position and velocity with their Jacobians w.r.t. the state:
     /// rows `(x_com, z_com, vx_com, vz_com)`.
     pub fn com_jacobian(&self, x: &Vector<NX>) -> (Vector<4>, Matrix<4, NX>) {
-        type D = DualSVec64<NX>;
-        let xd: [D; NX] =
-            std::array::from_fn(|i| D::new(x[i], Derivative::some(SVector::<f64, NX>::ith(i, 1.0))));
+        type D = Tangent<NX>;
+        let xd: [D; NX] = std::array::from_fn(|i| D::variable(x[i], i));
         let q: [D; NQ] = std::array::from_fn(|i| xd[i]);
         let v: [D; NQ] = std::array::from_fn(|i| xd[NQ + i]);
         let (p, vel) = self.com_generic(&q, &v);
@@ -376,8 +372,9 @@ impl Hopper {
         let mut jac = Matrix::<4, NX>::zeros();
         for (r, o) in out.iter().enumerate() {
             val[r] = o.re;
-            let g = o.eps.unwrap_generic(nalgebra::Const::<NX>, nalgebra::U1);
-            jac.set_row(r, &g.transpose());
+            for (c, g) in o.eps.iter().enumerate() {
+                jac[(r, c)] = *g;
+            }
         }
         (val, jac)
     }
@@ -612,7 +609,7 @@ impl Hopper {
 
     /// One control step of the conserving integrator ([`conserving`]) from the state `x` of
     /// the documented layout, generic over the scalar (its derivatives are those of the step).
-    fn conserving_step<D: Scalar>(&self, x: &[D; NX], u: &[D; 2], log: &mut ContactLog) -> [D; NX] {
+    fn conserving_step<D: Real>(&self, x: &[D; NX], u: &[D; 2], log: &mut ContactLog) -> [D; NX] {
         let mut y = self.chain.to_phase(x);
         for _ in 0..self.config.substeps {
             y = self.conserving_substep(&y, u, log);
@@ -624,7 +621,7 @@ impl Hopper {
     /// impulses at the predicted configuration ([`conserving`], steps 1-3). For dual numbers
     /// the impulses are differentiated through their stationarity conditions (implicit-function
     /// theorem, `ds = -H^-1 dF`).
-    fn conserving_substep<D: Scalar>(&self, y: &Phase<D>, u: &[D; 2], log: &mut ContactLog) -> Phase<D> {
+    fn conserving_substep<D: Real>(&self, y: &Phase<D>, u: &[D; 2], log: &mut ContactLog) -> Phase<D> {
         let h = self.h;
         let chain = &self.chain;
         let conserving::Drift { y: yf, chol, qdot } = chain.kick_drift(y, u, h);
@@ -635,7 +632,10 @@ impl Hopper {
         let sigma = self.sigma;
         let zero = D::zero();
         let (tau, beta) = if self.config.soft_contact() {
-            (self.config.contact_time_constant.max(h), self.config.contact_damping)
+            (
+                self.config.contact_time_constant.max(h),
+                self.config.contact_damping,
+            )
         } else {
             (h, 0.0)
         };
@@ -736,14 +736,16 @@ impl Hopper {
                     }
                 }
                 let dot = |j: &[D; NQ], v: &[D; NQ]| (0..NQ).fold(zero, |acc, i| acc + j[i] * v[i]);
-                let diag: [D; MAX_ROWS] = std::array::from_fn(|e| if e < m { dot(&cand_j[id[e]], &ys[e]) } else { zero });
+                let diag: [D; MAX_ROWS] =
+                    std::array::from_fn(|e| if e < m { dot(&cand_j[id[e]], &ys[e]) } else { zero });
                 let mut g = [zero; MAX_ROWS];
                 for e in 0..m {
                     let c = (diag[e] + diag[e ^ 1]) * 0.5;
                     let se = sol.s[e];
-                    let f = cand_b[id[e]] + dot(&cand_j[id[e]], &ms) + diag[e] * (contact::REGULARISATION * se)
-                        - c * se
-                        + (c - prob.c[e]) * (prob.kappa * se / sol.cdf[e].max(1e-300));
+                    let f =
+                        cand_b[id[e]] + dot(&cand_j[id[e]], &ms) + diag[e] * (contact::REGULARISATION * se)
+                            - c * se
+                            + (c - prob.c[e]) * (prob.kappa * se / sol.cdf[e].max(1e-300));
                     g[e] = f - f.re();
                 }
                 let mut lk = SMatrix::<f64, MAX_ROWS, MAX_ROWS>::zeros();
@@ -846,17 +848,17 @@ impl Hopper {
         u: &[f64; 2],
         st: &Substep,
     ) -> SMatrix<f64, NX, 12> {
-        type D = DualSVec64<12>;
+        type D = Tangent<12>;
         let h = self.h;
         let p = &self.params;
-        let var = |val: f64, i: usize| D::new(val, Derivative::some(SVector::<f64, 12>::ith(i, 1.0)));
+        let var = D::variable;
         let qd: [D; NQ] = std::array::from_fn(|i| var(q[i], i));
         let vd: [D; NQ] = std::array::from_fn(|i| var(v[i], NQ + i));
         let ud: [D; 2] = std::array::from_fn(|i| var(u[i], 2 * NQ + i));
         let t = dynamics::terms(p, &qd, &vd, &ud);
         let l = dynamics::cholesky(&t.mass);
         type E = SVector<f64, 12>;
-        let eps_of = |d: &D| -> E { d.eps.unwrap_generic(nalgebra::Const::<12>, nalgebra::U1) };
+        let eps_of = |d: &D| -> E { E::from(d.eps) };
         let mut jac = SMatrix::<f64, NX, 12>::zeros();
         // Generalised impulse h tau + J^T s at fixed s, solved once: v+ = v + M^-1 (h tau + J^T s).
         let mut rhs: [D; NQ] = std::array::from_fn(|i| t.tau[i] * h);
@@ -982,8 +984,8 @@ impl Dynamics<NX, NU> for Hopper {
         let mut lin = match self.config.integrator {
             Integrator::Euler => self.euler_linearize(x, &ua),
             Integrator::Conserving => {
-                type D = DualSVec64<12>;
-                let var = |v: f64, i: usize| D::new(v, Derivative::some(SVector::<f64, 12>::ith(i, 1.0)));
+                type D = Tangent<12>;
+                let var = D::variable;
                 let xd: [D; NX] = std::array::from_fn(|i| var(x[i], i));
                 let ud: [D; 2] = std::array::from_fn(|i| var(ua[i], NX + i));
                 let next = self.conserving_step(&xd, &ud, &mut ContactLog::default());
@@ -995,7 +997,7 @@ impl Dynamics<NX, NU> for Hopper {
                     fu: Matrix::<NX, NU>::zeros(),
                 };
                 for (r, v) in next.iter().enumerate() {
-                    let g = v.eps.unwrap_generic(nalgebra::Const::<12>, nalgebra::U1);
+                    let g = v.eps;
                     for c in 0..NX {
                         lin.fx[(r, c)] = g[c];
                     }
