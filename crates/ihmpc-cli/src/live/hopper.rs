@@ -28,6 +28,7 @@
 
 use super::http::{self, Hosts, Request, Response};
 use ihmpc::controller::Ihmpc;
+use ihmpc::controller::closed_loop;
 use ihmpc::error::{Error, Result};
 use ihmpc::model::{RunningCost, Vector};
 use ihmpc::value::ValueModel;
@@ -296,17 +297,12 @@ impl HopperLive {
                 reason: "the plant diverged; reset it".into(),
             });
         }
-        let clock = Instant::now();
-        match self.planner.plan(&self.x) {
-            Ok(s) => self.iterations = s.iterations,
-            Err(_) => {
-                self.iterations = 0;
-                self.failed_plans += 1;
-            }
-        }
-        self.plan_seconds = clock.elapsed().as_secs_f64();
+        let d = closed_loop::decide(&mut self.planner, &self.x);
+        self.iterations = d.iterations;
+        self.failed_plans += usize::from(d.failed);
+        self.plan_seconds = d.plan_seconds;
         self.planned = true;
-        let u = self.planner.action(&self.x);
+        let u = d.control;
         let report = self.plant.step_report(&self.x, &u);
         let next = report.next;
         if diverged(&next) {

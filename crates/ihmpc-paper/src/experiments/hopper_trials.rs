@@ -14,6 +14,7 @@
 
 use super::hopper::{self as stages, AIRBORNE_CLEARANCE, GaitStage};
 use crate::systems::hopper::{Hopper, HopperCost, NU, NX};
+use ihmpc::controller::closed_loop::{self, Record};
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::ddp::ControlLimits;
 use ihmpc::error::{Error, Result};
@@ -25,7 +26,6 @@ use rand_distr::{Distribution, StandardNormal, Uniform};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
-use std::time::Instant;
 
 /// Which planner drives the plant.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -60,26 +60,9 @@ pub struct Push {
     pub dv: [f64; 2],
 }
 
-/// Everything recorded along one closed-loop run.
-#[derive(Clone, Debug, Default)]
-pub struct Run {
-    /// Plant states, `steps + 1` of them unless the run diverged (after pushes: `states[t]`
-    /// is the state the planner saw at step `t`).
-    pub states: Vec<Vector<NX>>,
-    /// The controls applied.
-    pub controls: Vec<Vector<NU>>,
-    /// Wall-clock seconds of each planning call.
-    pub plan_seconds: Vec<f64>,
-    /// DDP iterations of each planning call (0 for a failed call).
-    pub iterations: Vec<usize>,
-    /// Planning calls that returned an error (the previous plan was kept).
-    pub failed_plans: usize,
-    /// The step at which the plant state turned non-finite, if it did (the run stops there).
-    pub diverged_at: Option<usize>,
-    /// The steps `t` at which a push acted (before `states[t]`): `states[t - 1] -> states[t]`
-    /// is then not a plant step alone.
-    pub pushed_at: Vec<usize>,
-}
+/// Everything recorded along one closed-loop run (the library's record; its
+/// [`Record::disturbed_at`] are the steps at which a push acted).
+pub type Run = Record<NX, NU>;
 
 /// A velocity coordinate beyond this (m/s or rad/s) counts as a diverged simulation in
 /// [`simulate`]: no motion of this robot comes near it.
@@ -107,49 +90,16 @@ where
     C: RunningCost<NX, NU>,
     P: Dynamics<NX, NU>,
 {
-    if steps == 0 {
-        return Err(Error::invalid("steps", "must be at least 1"));
-    }
-    if !start.iter().all(|v| v.is_finite()) {
-        return Err(Error::NonFinite("the initial state".into()));
-    }
-    let mut run = Run {
-        states: Vec::with_capacity(steps + 1),
-        controls: Vec::with_capacity(steps),
-        plan_seconds: Vec::with_capacity(steps),
-        iterations: Vec::with_capacity(steps),
-        ..Run::default()
-    };
-    let mut x = *start;
-    for t in 0..steps {
+    let push = |t: usize, x: &mut Vector<NX>| {
+        let mut pushed = false;
         for p in pushes.iter().filter(|p| p.step == t) {
             x[5] += p.dv[0];
             x[6] += p.dv[1];
-            if run.pushed_at.last() != Some(&t) {
-                run.pushed_at.push(t);
-            }
+            pushed = true;
         }
-        run.states.push(x);
-        let clock = Instant::now();
-        let it = match planner.plan(&x) {
-            Ok(s) => s.iterations,
-            Err(_) => {
-                run.failed_plans += 1;
-                0
-            }
-        };
-        run.plan_seconds.push(clock.elapsed().as_secs_f64());
-        run.iterations.push(it);
-        let u = planner.action(&x);
-        run.controls.push(u);
-        x = plant.step(&x, &u);
-        if diverged(&x) {
-            run.diverged_at = Some(t + 1);
-            return Ok(run);
-        }
-    }
-    run.states.push(x);
-    Ok(run)
+        pushed
+    };
+    closed_loop::run(planner, plant, start, steps, push, diverged)
 }
 
 /// When a run counts as hopping again (the success criterion of the recovery experiments).
@@ -385,7 +335,7 @@ pub fn judge(
         let Some(next) = run.states.get(t + 1) else {
             break;
         };
-        if run.pushed_at.contains(&(t + 1)) {
+        if run.disturbed_at.contains(&(t + 1)) {
             continue;
         }
         let x = &run.states[t];

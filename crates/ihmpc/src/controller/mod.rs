@@ -29,6 +29,8 @@
 //! guesses: the rollout of the cycle's locally-linear feedback policy, and the cycle's controls
 //! from the phase nearest to the state, open loop.
 
+pub mod closed_loop;
+
 use crate::ddp::{Ddp, DdpOptions, SolveSummary, WarmStart};
 use crate::error::{Error, Result};
 use crate::model::{Dynamics, Matrix, NoTerminalCost, RunningCost, TerminalCost, Vector};
