@@ -150,7 +150,7 @@ mod tests {
     impl Planner<1, 1> for Gain {
         fn plan(&mut self, _x: &Vector<1>) -> Result<SolveSummary> {
             self.0 += 1;
-            if self.0 % 3 == 0 {
+            if self.0.is_multiple_of(3) {
                 return Err(Error::NonFinite("test".into()));
             }
             Ok(SolveSummary {
