@@ -2,7 +2,7 @@
 """Write the measured tables of docs/physics.md from the commands' JSON.
 
     cargo run --release -- hopper --out out/hopper
-    ./target/release/ihmpc bench hopper > out/bench_hopper.json
+    ./target/release/ihmpc bench hopper [--mujoco PYTHON] > out/bench_hopper.json
     python3 bench/report/hopper_physics.py out/hopper/summary.json out/bench_hopper.json
 
 replaces the text between the `<!-- generated:hopper_physics -->` markers of docs/physics.md;
@@ -66,10 +66,19 @@ def table(summary, bench):
     add("pipeline (`seconds.total`)", "< 3 min", f"{s['seconds']['total']:.1f} s (cycle {s['seconds']['cycle']:.1f} s, figures {s['seconds']['figures']:.1f} s)")
     if bench:
         st, jc = 1e6 * bench["step_seconds"], 1e6 * bench["jacobian_seconds"]
-        add("`ihmpc bench hopper`: one 20 ms plant step in contact", f"<= 0.5 x MuJoCo's ten 2 ms steps ({MUJOCO_TEN_2MS_STEP_US:g} us)",
-            f"{st:.1f} us ({st / MUJOCO_TEN_2MS_STEP_US:.2f} x)")
-        add("`ihmpc bench hopper`: its exact Jacobians", f"<= 0.25 x MuJoCo's chained ({MUJOCO_TEN_2MS_JACOBIAN_US:g} us)",
-            f"{jc:.1f} us ({jc / MUJOCO_TEN_2MS_JACOBIAN_US:.3f} x)")
+        mj = bench.get("mujoco")
+        if mj:
+            # Measured side by side (`--mujoco PYTHON`).
+            ten = mj["ten_2ms_steps"]
+            ms, mjac = 1e6 * ten["steps_seconds"], 1e6 * ten["jacobian_seconds"]
+            where = f"MuJoCo {mj['mujoco_version']} measured in the same run"
+        else:
+            ms, mjac = MUJOCO_TEN_2MS_STEP_US, MUJOCO_TEN_2MS_JACOBIAN_US
+            where = "MuJoCo 4.1.0 measured on this machine earlier"
+        add("`ihmpc bench hopper`: one 20 ms plant step in contact", f"<= 0.5 x ten 2 ms MuJoCo steps ({ms:.1f} us, {where})",
+            f"{st:.1f} us ({st / ms:.2f} x)")
+        add("`ihmpc bench hopper`: its exact Jacobians", f"<= 0.25 x MuJoCo's, chained ({mjac:.0f} us)",
+            f"{jc:.1f} us ({jc / mjac:.3f} x)")
         ly = bench.get("lying")
         if ly:
             add("&nbsp;&nbsp;lying on the ground (all six spheres in the solve): step, Jacobians", "", f"{1e6 * ly['step_seconds']:.1f} us, {1e6 * ly['jacobian_seconds']:.1f} us")
