@@ -43,3 +43,29 @@ pub fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
 pub fn read_to_string(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| io_err(path, e))
 }
+
+/// Create the folder `path` (and its parents) if needed and check that a file can be written
+/// in it (a probe file, removed again), so that a run can refuse its output folder before any
+/// work.
+pub fn writable_dir(path: &Path) -> Result<()> {
+    std::fs::create_dir_all(path).map_err(|e| io_err(path, e))?;
+    let probe = path.join(format!(".write-probe.tmp{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| io_err(path, e))?;
+    std::fs::remove_file(&probe).map_err(|e| io_err(&probe, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writable_dir_creates_a_folder_and_refuses_an_unwritable_one() {
+        let dir = std::env::temp_dir().join(format!("ihmpc-io-{}", std::process::id()));
+        writable_dir(&dir.join("a/b")).unwrap();
+        assert!(dir.join("a/b").is_dir());
+        assert_eq!(std::fs::read_dir(dir.join("a/b")).unwrap().count(), 0);
+        let e = writable_dir(Path::new("/proc/ihmpc-no-such-folder")).unwrap_err();
+        assert!(e.to_string().contains("/proc/ihmpc-no-such-folder"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
