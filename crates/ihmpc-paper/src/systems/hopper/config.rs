@@ -472,6 +472,26 @@ impl HopperConfig {
                 positive(&format!("segments[{i}].inertia"), j)?;
             }
         }
+        // The resolved masses and inertias: a density or radius at the ends of the floating
+        // point range makes them overflow or vanish.
+        for (i, (s, r)) in self.segments.iter().zip(self.resolve()).enumerate() {
+            for (what, v, given) in [("mass", r.mass, s.mass), ("inertia", r.inertia, s.inertia)] {
+                if !(v.is_finite() && v > 0.0) {
+                    let from = if given.is_some() && !(i == 2 && self.top_length.is_some()) {
+                        String::new()
+                    } else {
+                        format!(
+                            " from density {:?} and segments[{i}].radius {:?} (length {:?})",
+                            self.density, r.radius, r.length
+                        )
+                    };
+                    return Err(Error::invalid(
+                        format!("segments[{i}].{what}"),
+                        format!("must be positive and finite, got {v:?}{from}"),
+                    ));
+                }
+            }
+        }
         Ok(())
     }
 
@@ -479,6 +499,11 @@ impl HopperConfig {
     /// resolved (Table I rule and `m (3 r^2 + L^2) / 12` where not given).
     pub fn resolved_segments(&self) -> Result<[Segment; 3]> {
         self.validate()?;
+        Ok(self.resolve())
+    }
+
+    /// [`HopperConfig::resolved_segments`] without the checks.
+    fn resolve(&self) -> [Segment; 3] {
         let mut out = [Segment {
             length: 0.0,
             radius: 0.0,
@@ -508,6 +533,26 @@ impl HopperConfig {
                 inertia,
             };
         }
-        Ok(out)
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_mass_that_overflows_or_vanishes_is_refused_with_its_field() {
+        let e = HopperConfig::from_toml_str("density = 1e308")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("segments[0].mass") && e.contains("density"), "{e}");
+        let mut tiny = HopperConfig::default();
+        tiny.segments[1].radius = 1e-200;
+        tiny.segments[1].mass = None;
+        tiny.segments[1].inertia = None;
+        let e = tiny.validate().unwrap_err().to_string();
+        assert!(e.contains("segments[1].mass") && e.contains("radius"), "{e}");
+        assert!(HopperConfig::default().validate().is_ok());
     }
 }
