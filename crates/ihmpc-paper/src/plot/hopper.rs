@@ -132,10 +132,14 @@ fn panel_size<'a>(hopper: &Hopper, states: impl Iterator<Item = &'a Vector<NX>>)
     )
 }
 
-/// Indices of `n` frames spread evenly over `len` states (first and last included).
+/// Indices of `n` frames spread evenly over `len` states (first and last included; one frame:
+/// the first state; every state if there are no more than `n`).
 pub fn frame_indices(len: usize, n: usize) -> Vec<usize> {
-    if len <= n || n < 2 {
+    if len <= n {
         return (0..len).collect();
+    }
+    if n < 2 {
+        return (0..n).collect();
     }
     (0..n).map(|i| (i * (len - 1) + (n - 1) / 2) / (n - 1)).collect()
 }
@@ -215,6 +219,9 @@ pub fn draw_trajectory(
     if frames == 0 {
         return Err(Error::invalid("frames", "must be at least 1"));
     }
+    if gif_stride == 0 {
+        return Err(Error::invalid("gif_stride", "must be at least 1"));
+    }
     std::fs::create_dir_all(out).map_err(|e| Error::Io {
         path: out.display().to_string(),
         source: e,
@@ -244,7 +251,7 @@ pub fn draw_trajectory(
     let tmp = temp_beside(&gif);
     let (pw, ph) = panel_size(hopper, states.iter());
     {
-        let stride = gif_stride.max(1);
+        let stride = gif_stride;
         let delay = ((dt * stride as f64) * 1000.0).round().max(10.0) as u32;
         let root = BitMapBackend::gif(&tmp, (pw * 2, ph), delay)
             .map_err(draw_err)?
@@ -264,4 +271,29 @@ pub fn draw_trajectory(
     }
     rename_into_place(&tmp, &gif)?;
     Ok(HopperFigures { png, svg, gif })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_indices_give_as_many_frames_as_asked() {
+        assert_eq!(frame_indices(100, 1), vec![0]);
+        assert_eq!(frame_indices(100, 2), vec![0, 99]);
+        assert_eq!(frame_indices(100, 0), Vec::<usize>::new());
+        assert_eq!(frame_indices(3, 8), vec![0, 1, 2]);
+        assert_eq!(frame_indices(100, 8).len(), 8);
+    }
+
+    #[test]
+    fn a_gif_stride_of_zero_is_refused() {
+        let h = Hopper::paper();
+        let dir = std::env::temp_dir().join(format!("ihmpc-plot-{}", std::process::id()));
+        let e = draw_trajectory(&h, &[Vector::<NX>::zeros(); 3], 0.02, &dir, 1, 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("gif_stride"), "{e}");
+        assert!(!dir.join("animation.gif").exists());
+    }
 }
