@@ -20,7 +20,7 @@ use ihmpc::error::{Error, Result};
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::ValueModel;
 use rand::SeedableRng;
-use rand::rngs::StdRng;
+use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal, Uniform};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -81,6 +81,72 @@ pub struct Run {
     pub pushed_at: Vec<usize>,
 }
 
+/// Most simulated time of one run (s): an hour, 180,000 control steps of 20 ms (the
+/// experiments' runs last 10-30 s). [`run_steps`] refuses longer durations.
+pub const MAX_RUN_SECONDS: f64 = 3600.0;
+
+/// Most control steps of one run ([`simulate`], [`run_steps`]): a run keeps every state and
+/// control, about 200 bytes a step.
+pub const MAX_RUN_STEPS: usize = 1_000_000;
+
+/// Most trials of one experiment ([`recovery_starts`], [`PushSchedule::draw`], the trial
+/// counts of the pipeline's settings): each trial is a closed-loop run of its own.
+pub const MAX_TRIALS: usize = 10_000;
+
+/// Most pushes of one trial ([`PushSchedule::per_trial`]).
+pub const MAX_PUSHES_PER_TRIAL: usize = 1000;
+
+/// The control steps of a run of `seconds` at the time step `time_step`, `round(seconds /
+/// time_step)` and at least 1; an error naming `field` unless `seconds` is positive, finite
+/// and at most [`MAX_RUN_SECONDS`], and the steps at most [`MAX_RUN_STEPS`].
+pub fn run_steps(field: &str, seconds: f64, time_step: f64) -> Result<usize> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(Error::invalid(
+            field,
+            format!("must be positive and finite, got {seconds}"),
+        ));
+    }
+    if seconds > MAX_RUN_SECONDS {
+        return Err(Error::invalid(
+            field,
+            format!("must be at most {MAX_RUN_SECONDS} s, got {seconds:?}"),
+        ));
+    }
+    let steps = (seconds / time_step).round();
+    if !steps.is_finite() || steps > MAX_RUN_STEPS as f64 {
+        return Err(Error::invalid(
+            field,
+            format!(
+                "{seconds:?} s is {steps:?} steps of {time_step:?} s, more than the {MAX_RUN_STEPS} a run may have"
+            ),
+        ));
+    }
+    Ok((steps as usize).max(1))
+}
+
+/// An error naming `field` unless `0 < n <= MAX_TRIALS` ([`MAX_TRIALS`]).
+pub fn check_trials(field: &str, n: usize) -> Result<()> {
+    if n == 0 || n > MAX_TRIALS {
+        return Err(Error::invalid(
+            field,
+            format!("must be between 1 and {MAX_TRIALS}, got {n}"),
+        ));
+    }
+    Ok(())
+}
+
+/// The generator of trial `trial` of the experiment `domain` (`b"starts"`, `b"pushes"`) under
+/// `seed`: ChaCha8 (a fixed, documented algorithm) keyed by the seed and the domain, on the
+/// stream numbered by the trial, so a draw depends on `(seed, domain, trial)` alone.
+fn trial_rng(seed: u64, domain: &[u8; 6], trial: usize) -> ChaCha8Rng {
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..14].copy_from_slice(domain);
+    let mut rng = ChaCha8Rng::from_seed(key);
+    rng.set_stream(trial as u64);
+    rng
+}
+
 /// A velocity coordinate beyond this (m/s or rad/s) counts as a diverged simulation in
 /// [`simulate`]: no motion of this robot comes near it.
 pub const DIVERGED_SPEED: f64 = 1e3;
@@ -107,8 +173,11 @@ where
     C: RunningCost<NX, NU>,
     P: Dynamics<NX, NU>,
 {
-    if steps == 0 {
-        return Err(Error::invalid("steps", "must be at least 1"));
+    if steps == 0 || steps > MAX_RUN_STEPS {
+        return Err(Error::invalid(
+            "steps",
+            format!("must be between 1 and {MAX_RUN_STEPS}, got {steps}"),
+        ));
     }
     if !start.iter().all(|v| v.is_finite()) {
         return Err(Error::NonFinite("the initial state".into()));
@@ -512,9 +581,9 @@ impl RecoveryStart {
     }
 }
 
-/// `n` starts drawn from `dist`, trial `i` of family `i mod 3` (perturbed, lying, upside down)
-/// and drawn from its own generator seeded with `(seed, i)`, so a trial does not depend on
-/// `n`.
+/// `n` starts drawn from `dist` (`n` at most [`MAX_TRIALS`]), trial `i` of family `i mod 3`
+/// (perturbed, lying, upside down) and drawn from its own generator, ChaCha8 keyed by `seed` on
+/// stream `i`, so a trial does not depend on `n`.
 ///
 /// * perturbed: the cycle state at a uniform random phase, each angle moved by
 ///   `U(-angle_noise, angle_noise)`, each velocity by `N(0, velocity_std^2)`;
@@ -533,13 +602,14 @@ pub fn recovery_starts(
     n: usize,
     seed: u64,
 ) -> Result<Vec<RecoveryStart>> {
+    check_trials("recovery_trials", n)?;
     (0..n)
         .map(|i| recovery_start(hopper, cycle_states, dist, i, seed))
         .collect()
 }
 
-/// Trial `i` of [`recovery_starts`] alone (family `i mod 3`, its own generator seeded with
-/// `(seed, i)`).
+/// Trial `i` of [`recovery_starts`] alone (family `i mod 3`, its own generator: ChaCha8 keyed
+/// by `seed`, stream `i`).
 pub fn recovery_start(
     hopper: &Hopper,
     cycle_states: &[Vector<NX>],
@@ -551,15 +621,15 @@ pub fn recovery_start(
     if cycle_states.is_empty() {
         return Err(Error::invalid("cycle", "no cycle states to perturb"));
     }
-    let uniform = |rng: &mut StdRng, lo: f64, hi: f64| {
+    let uniform = |rng: &mut ChaCha8Rng, lo: f64, hi: f64| {
         if hi > lo {
             Uniform::new(lo, hi).map(|u| u.sample(rng)).unwrap_or(lo)
         } else {
             lo
         }
     };
-    let gauss = |rng: &mut StdRng| -> f64 { StandardNormal.sample(rng) };
-    let mut rng = StdRng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let gauss = |rng: &mut ChaCha8Rng| -> f64 { StandardNormal.sample(rng) };
+    let mut rng = trial_rng(seed, b"starts", i);
     let kind = [StartKind::Perturbed, StartKind::Lying, StartKind::UpsideDown][i % 3];
     let a = dist.angle_noise;
     let mut x = Vector::<NX>::zeros();
@@ -701,12 +771,12 @@ impl Offline<'_> {
 
 /// Random pushes for `n` trials: trial `i` gets `per_trial` pushes, the `k`-th at time
 /// `first + k * interval + U(0, jitter)` seconds, each a velocity change of uniformly random
-/// direction and magnitude `U(0, max_dv)` m/s; trial `i` draws from its own generator seeded
-/// with `(seed, i)`.
+/// direction and magnitude `U(0, max_dv)` m/s; trial `i` draws from its own generator
+/// (ChaCha8 keyed by `seed`, stream `i`, apart from the starts' generators).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PushSchedule {
-    /// Pushes per trial.
+    /// Pushes per trial (at most [`MAX_PUSHES_PER_TRIAL`]).
     pub per_trial: usize,
     /// Time of the first push (s).
     pub first: f64,
@@ -731,8 +801,26 @@ impl Default for PushSchedule {
 }
 
 impl PushSchedule {
-    /// Check every field; the error names it.
+    /// Check every field; the error names it. The times are at most [`MAX_RUN_SECONDS`].
     pub fn validate(&self) -> Result<()> {
+        if self.per_trial > MAX_PUSHES_PER_TRIAL {
+            return Err(Error::invalid(
+                "per_trial",
+                format!("must be at most {MAX_PUSHES_PER_TRIAL}, got {}", self.per_trial),
+            ));
+        }
+        for (name, v) in [
+            ("first", self.first),
+            ("interval", self.interval),
+            ("jitter", self.jitter),
+        ] {
+            if v > MAX_RUN_SECONDS {
+                return Err(Error::invalid(
+                    name,
+                    format!("must be at most {MAX_RUN_SECONDS} s, got {v}"),
+                ));
+            }
+        }
         for (name, v) in [
             ("first", self.first),
             ("interval", self.interval),
@@ -749,12 +837,13 @@ impl PushSchedule {
         Ok(())
     }
 
-    /// The pushes of `n` trials with time step `h`.
+    /// The pushes of `n` trials (at most [`MAX_TRIALS`]) with time step `h`.
     pub fn draw(&self, n: usize, h: f64, seed: u64) -> Result<Vec<Vec<Push>>> {
         self.validate()?;
+        check_trials("push_trials", n)?;
         Ok((0..n)
             .map(|i| {
-                let mut rng = StdRng::seed_from_u64(seed ^ (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03));
+                let mut rng = trial_rng(seed, b"pushes", i);
                 let mut u = |lo: f64, hi: f64| {
                     if hi > lo {
                         Uniform::new(lo, hi).map(|d| d.sample(&mut rng)).unwrap_or(lo)
@@ -853,6 +942,138 @@ mod tests {
         };
         let e = recovery_starts(&h, &cycle, &bad, 3, 1).unwrap_err().to_string();
         assert!(e.contains("air_clearance"), "{e}");
+    }
+
+    /// Four fixed cycle states (upright, 0.1 m up, moving forward, the angles apart).
+    fn fixed_cycle() -> Vec<Vector<NX>> {
+        (0..4)
+            .map(|k| {
+                let mut x = Vector::<NX>::zeros();
+                x[1] = 0.1;
+                x[2] = 0.05 * k as f64;
+                x[5] = 1.0;
+                x
+            })
+            .collect()
+    }
+
+    /// The draws of seed 2011 pinned to their numbers: ChaCha8 on stream `i` is a fixed
+    /// algorithm, so these stay whatever the version of `rand`.
+    #[test]
+    fn seed_2011_draws_are_pinned() {
+        let h = Hopper::paper();
+        let d = StartDistribution::default();
+        let s = recovery_starts(&h, &fixed_cycle(), &d, 3, 2011).unwrap();
+        let pinned = [
+            (
+                StartKind::Perturbed,
+                [
+                    0.0,
+                    0.1,
+                    -0.1759278200402946,
+                    0.050641176355266104,
+                    0.21462422758825395,
+                    1.3198747520023568,
+                    1.112984713820413,
+                    0.688578816366238,
+                    -0.9212917192241179,
+                    -0.1509317129736984,
+                ],
+            ),
+            (
+                StartKind::Lying,
+                [
+                    0.0,
+                    0.43090363606495075,
+                    1.2185259276685065,
+                    1.9389485804723376,
+                    -2.7264389241700266,
+                    3.715325129581067,
+                    0.6745439659385953,
+                    -0.10441288198637723,
+                    0.23557320140294302,
+                    -0.9484558365781737,
+                ],
+            ),
+            (
+                StartKind::UpsideDown,
+                [
+                    0.0,
+                    2.163093720774297,
+                    3.375190002986531,
+                    -1.1703483544861162,
+                    0.7118013091058213,
+                    0.8100019265946401,
+                    -0.10765360020622823,
+                    -0.7026384497342725,
+                    1.487027383359393,
+                    0.41521527098655175,
+                ],
+            ),
+        ];
+        for (k, (start, (kind, state))) in s.iter().zip(pinned).enumerate() {
+            assert_eq!(
+                (start.index, start.kind, start.state),
+                (k, kind, state),
+                "start {k}"
+            );
+            assert_eq!(*start, recovery_start(&h, &fixed_cycle(), &d, k, 2011).unwrap());
+        }
+        let p = PushSchedule::default().draw(2, 0.02, 2011).unwrap();
+        assert_eq!(
+            p[0],
+            [
+                Push {
+                    step: 83,
+                    dv: [0.5068902889701706, 0.23432834554054327]
+                },
+                Push {
+                    step: 206,
+                    dv: [0.9113257565979563, -0.13791031177887028]
+                },
+                Push {
+                    step: 362,
+                    dv: [-0.2861365964620662, -0.10330350371422092]
+                },
+            ]
+        );
+        assert_ne!(p[0], p[1]);
+    }
+
+    #[test]
+    fn counts_and_durations_beyond_their_bounds_are_refused() {
+        let h = Hopper::paper();
+        let d = StartDistribution::default();
+        for n in [0, MAX_TRIALS + 1] {
+            let e = recovery_starts(&h, &fixed_cycle(), &d, n, 1)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("recovery_trials"), "{e}");
+            let e = PushSchedule::default().draw(n, 0.02, 1).unwrap_err().to_string();
+            assert!(e.contains("push_trials"), "{e}");
+        }
+        let many = PushSchedule {
+            per_trial: MAX_PUSHES_PER_TRIAL + 1,
+            ..PushSchedule::default()
+        };
+        assert!(
+            many.draw(1, 0.02, 1)
+                .unwrap_err()
+                .to_string()
+                .contains("per_trial")
+        );
+        assert_eq!(run_steps("s", 2.0, 0.02).unwrap(), 100);
+        assert_eq!(run_steps("s", 0.001, 0.02).unwrap(), 1);
+        for (seconds, h) in [
+            (1e12, 0.02),
+            (1e300, 0.02),
+            (0.0, 0.02),
+            (f64::NAN, 0.02),
+            (100.0, 1e-9),
+        ] {
+            let e = run_steps("steady_seconds", seconds, h).unwrap_err().to_string();
+            assert!(e.contains("steady_seconds"), "{e}");
+        }
     }
 
     #[test]
