@@ -20,6 +20,22 @@ use std::time::Instant;
 /// gait repeats, and along which cost, dynamics and value are invariant.
 pub const HORIZONTAL: usize = 0;
 
+/// Largest speed (m/s) the gait settings may name ([`GaitConfig::speed`],
+/// [`GaitConfig::target_speed`], [`GaitConfig::gait_speed`], in either direction): ten times
+/// the paper's 1 m/s task, beyond anything this 1 m tall hopper can hop.
+pub const MAX_SPEED: f64 = 10.0;
+
+/// Most control steps of the cycle ([`GaitConfig::steps`]; the paper: 40).
+pub const MAX_CYCLE_STEPS: usize = 1000;
+
+/// Most stages of each list of the gait optimisation ([`GaitConfig::lambdas`],
+/// [`GaitConfig::release_lambdas`], [`GaitConfig::sigmas`]) and most calibration rounds
+/// ([`GaitConfig::gait_speed_rounds`]): each is a whole optimisation.
+pub const MAX_STAGES: usize = 32;
+
+/// Most Levenberg-Marquardt iterations per stage ([`GaitConfig::max_iterations`]).
+pub const MAX_ITERATIONS: usize = 100_000;
+
 /// Everything the gait optimisation needs. Every field has a default (JSON may give any
 /// subset).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -116,10 +132,51 @@ impl GaitConfig {
     /// Check every field; the error names the offending one.
     pub fn validate(&self) -> Result<()> {
         self.hopper.validate()?;
-        if self.steps < 6 {
+        if self.steps < 6 || self.steps > MAX_CYCLE_STEPS {
             return Err(Error::invalid(
                 "steps",
-                format!("need at least 6, got {}", self.steps),
+                format!("need between 6 and {MAX_CYCLE_STEPS}, got {}", self.steps),
+            ));
+        }
+        for (name, v) in [
+            ("speed", Some(self.speed)),
+            ("target_speed", Some(self.target_speed)),
+            ("gait_speed", self.gait_speed),
+        ] {
+            if let Some(v) = v
+                && v.abs() > MAX_SPEED
+            {
+                return Err(Error::invalid(
+                    name,
+                    format!("must be at most {MAX_SPEED} m/s in size, got {v}"),
+                ));
+            }
+        }
+        for (name, n) in [
+            ("lambdas", self.lambdas.len()),
+            ("release_lambdas", self.release_lambdas.len()),
+            ("sigmas", self.sigmas.len()),
+            ("gait_speed_rounds", self.gait_speed_rounds),
+        ] {
+            if n > MAX_STAGES {
+                return Err(Error::invalid(
+                    name,
+                    format!("must be at most {MAX_STAGES}, got {n}"),
+                ));
+            }
+        }
+        if self.max_iterations > MAX_ITERATIONS {
+            return Err(Error::invalid(
+                "max_iterations",
+                format!("must be at most {MAX_ITERATIONS}, got {}", self.max_iterations),
+            ));
+        }
+        if let Some(t) = self.max_seconds
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(Error::invalid(
+                "max_seconds",
+                format!("must be positive and finite, got {t}"),
             ));
         }
         if !self.target_speed.is_finite() {
@@ -1000,6 +1057,66 @@ pub fn planner_curvature(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gait_settings_beyond_their_bounds_are_refused() {
+        let d = GaitConfig::default;
+        for (c, field) in [
+            (
+                GaitConfig {
+                    gait_speed: Some(1e6),
+                    ..d()
+                },
+                "gait_speed",
+            ),
+            (
+                GaitConfig {
+                    target_speed: -1e3,
+                    ..d()
+                },
+                "target_speed",
+            ),
+            (
+                GaitConfig {
+                    steps: MAX_CYCLE_STEPS + 1,
+                    ..d()
+                },
+                "steps",
+            ),
+            (
+                GaitConfig {
+                    gait_speed_rounds: MAX_STAGES + 1,
+                    ..d()
+                },
+                "gait_speed_rounds",
+            ),
+            (
+                GaitConfig {
+                    lambdas: vec![1.0; MAX_STAGES + 1],
+                    ..d()
+                },
+                "lambdas",
+            ),
+            (
+                GaitConfig {
+                    max_iterations: MAX_ITERATIONS + 1,
+                    ..d()
+                },
+                "max_iterations",
+            ),
+            (
+                GaitConfig {
+                    max_seconds: Some(f64::INFINITY),
+                    ..d()
+                },
+                "max_seconds",
+            ),
+        ] {
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{field}: {e}");
+        }
+        assert!(d().validate().is_ok());
+    }
 
     #[test]
     fn zigzag_leg_places_the_centre_of_mass() {

@@ -21,7 +21,7 @@
 use super::hopper::{self as stages, GaitConfig, GaitStage, GaitSummary, ValueStage};
 use super::hopper_trials::{
     Controller, Criterion, Offline, Outcome, PushSchedule, RecoveryStart, StartDistribution, StartKind,
-    Tally, recovery_starts,
+    Tally, check_trials, recovery_starts, run_steps,
 };
 use crate::systems::hopper::{Hopper, HopperConfig, Integrator, NU, NX, Trajectory};
 use ihmpc::error::{Error, Result};
@@ -51,9 +51,11 @@ pub struct PipelineConfig {
     /// Run the recovery starts and the steady run again on a plant with twice the substeps
     /// (half the physics step), the planner unchanged ([`ConvergenceSummary`]).
     pub convergence: bool,
-    /// Length of the steady-hopping run (s).
+    /// Length of the steady-hopping run (s; every duration here is at most
+    /// [`super::hopper_trials::MAX_RUN_SECONDS`]).
     pub steady_seconds: f64,
-    /// Number of recovery starts.
+    /// Number of recovery starts (every trial count here is between 1 and
+    /// [`super::hopper_trials::MAX_TRIALS`]).
     pub recovery_trials: usize,
     /// Further IHMPC horizons at which the recovery experiment is repeated (the main one is
     /// `horizon`).
@@ -125,7 +127,27 @@ impl Default for PipelineConfig {
     }
 }
 
+/// Most entries of each list of further runs in [`PipelineConfig`]
+/// ([`PipelineConfig::recovery_horizons`], [`PipelineConfig::model_error_sweep`],
+/// [`PipelineConfig::plain_mpc_horizons`]): each entry repeats an experiment.
+pub const MAX_SWEEP_LENGTH: usize = 32;
+
 impl PipelineConfig {
+    /// Settings from JSON text: an object with any subset of the fields (an array, a number or
+    /// a duplicate key is refused). Not yet [`PipelineConfig::validate`]d: options given
+    /// besides the file may still change it.
+    pub fn from_json(text: &str) -> Result<Self> {
+        let value: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| Error::invalid("settings", format!("invalid JSON: {e}")))?;
+        if !value.is_object() {
+            return Err(Error::invalid(
+                "settings",
+                "must be a JSON object of settings, {\"field\": value, ...}",
+            ));
+        }
+        serde_json::from_str(text).map_err(|e| Error::invalid("settings", e.to_string()))
+    }
+
     /// The closed-loop settings of these experiments ([`Offline`]) around `gait` and `value`.
     pub fn offline<'a>(&self, gait: &'a GaitStage, value: &'a ValueModel<NX, NU>) -> Offline<'a> {
         Offline {
@@ -148,18 +170,47 @@ impl PipelineConfig {
             ));
         }
         self.plant.validate()?;
+        if self.convergence {
+            PlantSettings {
+                substeps: 2 * self.plant.substeps,
+                ..self.plant.clone()
+            }
+            .validate()
+            .map_err(|e| Error::invalid("convergence", format!("the plant with twice the substeps: {e}")))?;
+        }
+        let h = self.gait.hopper.time_step;
         for (name, v) in [
             ("steady_seconds", self.steady_seconds),
             ("recovery_seconds", self.recovery_seconds),
             ("push_seconds", self.push_seconds),
             ("model_error_seconds", self.model_error_seconds),
-            ("model_error_top_length", self.model_error_top_length),
             ("figure_seconds", self.figure_seconds),
         ] {
-            if !(v.is_finite() && v > 0.0) {
+            run_steps(name, v, h)?;
+        }
+        if !(self.model_error_top_length.is_finite() && self.model_error_top_length > 0.0) {
+            return Err(Error::invalid(
+                "model_error_top_length",
+                format!("must be positive and finite, got {}", self.model_error_top_length),
+            ));
+        }
+        for (name, n) in [
+            ("recovery_trials", self.recovery_trials),
+            ("push_trials", self.push_trials),
+            ("model_error_trials", self.model_error_trials),
+            ("comparison_trials", self.comparison_trials),
+        ] {
+            check_trials(name, n)?;
+        }
+        for (name, n) in [
+            ("recovery_horizons", self.recovery_horizons.len()),
+            ("model_error_sweep", self.model_error_sweep.len()),
+            ("plain_mpc_horizons", self.plain_mpc_horizons.len()),
+        ] {
+            if n > MAX_SWEEP_LENGTH {
                 return Err(Error::invalid(
                     name,
-                    format!("must be positive and finite, got {v}"),
+                    format!("must have at most {MAX_SWEEP_LENGTH} entries, got {n}"),
                 ));
             }
         }
@@ -172,9 +223,6 @@ impl PipelineConfig {
                 "model_error_sweep",
                 format!("every length must be positive and finite, got {l}"),
             ));
-        }
-        if self.recovery_trials == 0 {
-            return Err(Error::invalid("recovery_trials", "must be at least 1"));
         }
         if self.recovery_horizons.iter().any(|&h| h == 0 || h > max) {
             return Err(Error::invalid(
@@ -552,10 +600,6 @@ type DrawJob<'a> = (
     Option<&'a Outcome>,
 );
 
-fn steps_of(seconds: f64, h: f64) -> usize {
-    ((seconds / h).round() as usize).max(1)
-}
-
 fn write_run(
     dir: &Path,
     plant: &Hopper,
@@ -597,10 +641,7 @@ pub fn offline(gait: &GaitConfig) -> Result<(GaitStage, ValueStage)> {
 /// Run the whole pipeline and write its outputs into `out`.
 pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     config.validate()?;
-    std::fs::create_dir_all(out).map_err(|e| Error::Io {
-        path: out.display().to_string(),
-        source: e,
-    })?;
+    ihmpc::io::writable_dir(out)?;
     let total = Instant::now();
     let mut seconds = BTreeMap::new();
     let bar = |len: usize, msg: &str| super::progress_bar(config.progress, len as u64, msg);
@@ -624,7 +665,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         ihmpc,
         config.horizon,
         &gait.cycle.states[0],
-        steps_of(config.steady_seconds, h),
+        run_steps("steady_seconds", config.steady_seconds, h)?,
         &[],
         &criterion,
     )?;
@@ -640,7 +681,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         config.seed,
     )?;
     let start_states: Vec<Vector<NX>> = starts.iter().map(RecoveryStart::vector).collect();
-    let rec_steps = steps_of(config.recovery_seconds, h);
+    let rec_steps = run_steps("recovery_seconds", config.recovery_seconds, h)?;
     let pb = bar(starts.len(), "recovery (IHMPC)");
     let rec = off.trials(
         &plant,
@@ -720,7 +761,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         config.horizon,
         &push_starts,
         &pushes,
-        steps_of(config.push_seconds, h),
+        run_steps("push_seconds", config.push_seconds, h)?,
         &criterion,
         &|| pb.inc(1),
     )?;
@@ -746,7 +787,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
         ihmpc,
         config.horizon,
         &gait.cycle.states[0],
-        steps_of(config.model_error_seconds, h),
+        run_steps("model_error_seconds", config.model_error_seconds, h)?,
         &[],
         &me_criterion,
     )?;
@@ -879,7 +920,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
             ihmpc,
             config.horizon,
             &gait.cycle.states[0],
-            steps_of(config.steady_seconds, h),
+            run_steps("steady_seconds", config.steady_seconds, h)?,
             &[],
             &criterion,
         )?;
@@ -1108,5 +1149,79 @@ fn recovery_summary(
         criterion: criterion.clone(),
         distribution: config.starts.clone(),
         seed: config.seed,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiments::hopper_trials::{MAX_PUSHES_PER_TRIAL, MAX_RUN_SECONDS, MAX_TRIALS};
+
+    #[test]
+    fn settings_are_an_object_with_each_key_once() {
+        for text in ["[{}, 0]", "[]", "0", "\"x\"", "{\"seed\": 1, \"seed\": 2}", "{"] {
+            let e = PipelineConfig::from_json(text).unwrap_err().to_string();
+            assert!(e.contains("settings"), "{text}: {e}");
+        }
+        assert_eq!(
+            PipelineConfig::from_json("{}").unwrap(),
+            PipelineConfig::default()
+        );
+        assert_eq!(PipelineConfig::from_json("{\"seed\": 7}").unwrap().seed, 7);
+    }
+
+    #[test]
+    fn every_duration_and_count_has_a_bound_named_in_its_error() {
+        let big = MAX_RUN_SECONDS * 2.0;
+        let too_many = MAX_TRIALS + 1;
+        let cases = [
+            ("{\"steady_seconds\": 1e12}".to_string(), "steady_seconds"),
+            ("{\"steady_seconds\": 1e300}".to_string(), "steady_seconds"),
+            (format!("{{\"recovery_seconds\": {big}}}"), "recovery_seconds"),
+            (format!("{{\"push_seconds\": {big}}}"), "push_seconds"),
+            (
+                format!("{{\"model_error_seconds\": {big}}}"),
+                "model_error_seconds",
+            ),
+            (format!("{{\"figure_seconds\": {big}}}"), "figure_seconds"),
+            (
+                "{\"recovery_trials\": 100000000000}".to_string(),
+                "recovery_trials",
+            ),
+            (format!("{{\"push_trials\": {too_many}}}"), "push_trials"),
+            ("{\"push_trials\": 0}".to_string(), "push_trials"),
+            ("{\"model_error_trials\": 0}".to_string(), "model_error_trials"),
+            (
+                format!("{{\"comparison_trials\": {too_many}}}"),
+                "comparison_trials",
+            ),
+            ("{\"comparison_trials\": 0}".to_string(), "comparison_trials"),
+            (
+                format!("{{\"recovery_horizons\": {:?}}}", vec![10; MAX_SWEEP_LENGTH + 1]),
+                "recovery_horizons",
+            ),
+            (
+                format!("{{\"model_error_sweep\": {:?}}}", vec![0.6; MAX_SWEEP_LENGTH + 1]),
+                "model_error_sweep",
+            ),
+            (
+                format!("{{\"pushes\": {{\"per_trial\": {}}}}}", MAX_PUSHES_PER_TRIAL + 1),
+                "per_trial",
+            ),
+            (format!("{{\"pushes\": {{\"interval\": {big}}}}}"), "interval"),
+            (
+                "{\"gait\": {\"hopper\": {\"time_step\": 1e-9}}}".to_string(),
+                "steady_seconds",
+            ),
+            ("{\"plant\": {\"substeps\": 600}}".to_string(), "convergence"),
+        ];
+        for (text, field) in cases {
+            let e = PipelineConfig::from_json(&text)
+                .and_then(|c| c.validate())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{text}: expected `{field}` in {e}");
+        }
+        assert!(PipelineConfig::default().validate().is_ok());
     }
 }
