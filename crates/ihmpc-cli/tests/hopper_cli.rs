@@ -17,7 +17,8 @@ fn run_step(args: &[&str], input: &str) -> (bool, String, String) {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn ihmpc");
-    child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
+    // The program may stop reading at a refused line.
+    let _ = child.stdin.take().unwrap().write_all(input.as_bytes());
     let out = child.wait_with_output().unwrap();
     (
         out.status.success(),
@@ -429,4 +430,205 @@ fn hopper_live_stops_by_itself_after_exit_after() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("live view: http://127.0.0.1:"));
     assert!(started.elapsed().as_secs() < 60);
+}
+
+#[test]
+fn step_refuses_duplicate_and_unknown_keys_and_overlong_lines() {
+    let line = r#"{"state": [0, 0.5, 0.1, -0.2, 0.3, 1, 0, 0, 0, 0], "control": [0, 0]"#;
+    for (extra, what) in [
+        (r#", "control": [1, 1]}"#, "duplicate field `control`"),
+        (r#", "controll": [1, 1]}"#, "unknown field `controll`"),
+    ] {
+        let (ok, out, err) = run_step(&[], &format!("{GOOD}\n{line}{extra}\n"));
+        assert!(!ok && out.lines().count() == 1, "{extra}");
+        assert!(err.contains("line 2") && err.contains(what), "{err}");
+    }
+    // Read by position before: an array is not a step line.
+    let (ok, _, err) = run_step(&[], "[[0, 0.5, 0.1, -0.2, 0.3, 1, 0, 0, 0, 0], [0, 0]]\n");
+    assert!(!ok && err.contains("expected an object"), "{err}");
+    // A line longer than the bound (16 MiB here) is refused after reading 1 MiB of it.
+    let long = format!("{{\"state\": [{}]}}\n", " ".repeat(16 << 20));
+    let (ok, out, err) = run_step(&[], &format!("{GOOD}\n{long}"));
+    assert!(!ok && out.lines().count() == 1);
+    assert!(
+        err.contains("line 2") && err.contains("longer than 1048576 bytes"),
+        "{err}"
+    );
+}
+
+#[test]
+fn step_report_gives_energy_and_contact_impulses() {
+    let low = r#"{"state": [0, 0.06, 0, 0, 0, 0, -1, 0, 0, 0], "control": [0, 0]}"#;
+    let (ok, out, err) = run_step(&["--report"], &format!("{low}\n{GOOD}\n"));
+    assert!(ok, "{err}");
+    let lines: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let (_, plain, _) = run_step(&[], &format!("{low}\n"));
+    let plain: serde_json::Value = serde_json::from_str(plain.trim()).unwrap();
+    assert_eq!(lines[0]["next_state"], plain["next_state"]);
+    // Landing: the foot's lower sphere takes an upward impulse, the others none.
+    assert_eq!(lines[0]["in_contact"], true);
+    let impulses = lines[0]["impulses"].as_array().unwrap();
+    assert_eq!(impulses.len(), 6);
+    assert_eq!(impulses[0]["sphere"], "foot_lower");
+    assert!(impulses[0]["normal"].as_f64().unwrap() > 0.0);
+    // The landing loses energy; a step in flight keeps it (no torque, no work) up to the
+    // integrator's error.
+    let e = |l: &serde_json::Value, k: &str| l[k].as_f64().unwrap();
+    assert!(e(&lines[0], "next_energy") < e(&lines[0], "energy"));
+    assert_eq!(lines[1]["in_contact"], false);
+    assert!(impulses.iter().skip(1).all(|c| c["normal"] == 0.0));
+    assert!(
+        lines[1]["impulses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["normal"] == 0.0)
+    );
+    assert!(
+        (e(&lines[1], "next_energy") - e(&lines[1], "energy") - e(&lines[1], "torque_work")).abs()
+            < 1e-3 * e(&lines[1], "energy")
+    );
+}
+
+#[test]
+fn draw_draws_as_many_frames_as_asked_and_refuses_a_zero_stride() {
+    let dir = temp_dir("draw-frames");
+    let states: Vec<Vec<f64>> = (0..12)
+        .map(|i| {
+            vec![
+                0.05 * i as f64,
+                0.4,
+                0.1 * i as f64,
+                -0.3,
+                0.4,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ]
+        })
+        .collect();
+    let path = dir.join("traj.json");
+    std::fs::write(
+        &path,
+        serde_json::json!({"time_step": 0.02, "states": states}).to_string(),
+    )
+    .unwrap();
+    let width = |frames: &str| {
+        let out = dir.join(format!("fig{frames}"));
+        let (ok, _, err) = run_ihmpc(&[
+            "hopper",
+            "draw",
+            "--frames",
+            frames,
+            "--trajectory",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+        let png = std::fs::read(out.join("filmstrip.png")).unwrap();
+        u32::from_be_bytes(png[16..20].try_into().unwrap())
+    };
+    let (one, all) = (width("1"), width("12"));
+    assert!(4 * one < all, "one frame {one} px wide, twelve {all} px");
+    let init = dir.join("init.json");
+    std::fs::write(&init, r#"{"state": [0, 0.5, 0.1, -0.2, 0.3, 1, 0, 0, 0, 0]}"#).unwrap();
+    for cmd in [
+        vec!["draw", "--trajectory", path.to_str().unwrap()],
+        vec!["run", "--init", init.to_str().unwrap()],
+    ] {
+        let mut args = vec!["hopper"];
+        args.extend(cmd);
+        args.extend(["--out", "unused", "--gif-stride", "0"]);
+        let (ok, _, err) = run_ihmpc(&args);
+        assert!(
+            !ok && err.contains("--gif-stride must be at least 1"),
+            "{args:?}: {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Runs `ihmpc` and asserts that it fails fast (well before the seconds of the offline
+/// stage) with `what` in its error.
+fn refused_at_once(args: &[&str], what: &str) {
+    let t = std::time::Instant::now();
+    let (ok, _, err) = run_ihmpc(args);
+    let s = t.elapsed().as_secs_f64();
+    assert!(!ok, "{args:?} should fail");
+    assert!(err.contains(what), "{args:?}: expected `{what}` in: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(s < 2.0, "{args:?} took {s} s to be refused");
+}
+
+#[test]
+fn hopper_run_refuses_bad_input_before_the_offline_stage() {
+    let dir = temp_dir("run-bounds");
+    let init = dir.join("init.json");
+    std::fs::write(&init, r#"{"state": [0, 0.5, 0.1, -0.2, 0.3, 1, 0, 0, 0, 0]}"#).unwrap();
+    let plant = dir.join("plant.toml");
+    std::fs::write(&plant, "time_step = 10\n").unwrap();
+    let heavy = dir.join("heavy.toml");
+    std::fs::write(&heavy, "density = 1e308\n").unwrap();
+    let out = dir.join("out");
+    let base = ["hopper", "run", "--init", init.to_str().unwrap()];
+    for (extra, what) in [
+        (vec!["--seconds", "1e12"], "--seconds"),
+        (vec!["--seconds", "1e300"], "--seconds"),
+        (vec!["--plant-config", plant.to_str().unwrap()], "time_step"),
+        (vec!["--plant-config", heavy.to_str().unwrap()], "density"),
+        (vec!["--gait-speed", "1e6"], "gait_speed"),
+        (vec!["--target-speed", "1e6"], "target_speed"),
+    ] {
+        let mut args = base.to_vec();
+        args.extend(["--out", out.to_str().unwrap()]);
+        args.extend(extra);
+        refused_at_once(&args, what);
+    }
+    let mut args = base.to_vec();
+    args.extend(["--out", "/proc/ihmpc-no-such-folder"]);
+    refused_at_once(&args, "/proc/ihmpc-no-such-folder");
+    assert!(!out.join("outcome.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn hopper_pipeline_refuses_unbounded_or_malformed_settings_at_once() {
+    let dir = temp_dir("pipeline-bounds");
+    let settings = dir.join("settings.json");
+    let out = dir.join("out");
+    for (text, what) in [
+        (r#"{"steady_seconds": 1e12}"#, "steady_seconds"),
+        (r#"{"steady_seconds": 1e300}"#, "steady_seconds"),
+        (r#"{"recovery_trials": 100000000000}"#, "recovery_trials"),
+        (r#"{"push_trials": 0}"#, "push_trials"),
+        (r#"{"comparison_trials": 0}"#, "comparison_trials"),
+        (r#"{"pushes": {"per_trial": 100000000000}}"#, "per_trial"),
+        (r#"{"gait": {"steps": 100000000}}"#, "steps"),
+        (r#"{"gait": {"gait_speed": 1e6}}"#, "gait_speed"),
+        (r#"[{}, 0]"#, "must be a JSON object"),
+        (r#"[]"#, "must be a JSON object"),
+        (r#"{"seed": 1, "seed": 2}"#, "duplicate field `seed`"),
+    ] {
+        std::fs::write(&settings, text).unwrap();
+        refused_at_once(
+            &[
+                "hopper",
+                "--out",
+                out.to_str().unwrap(),
+                "--settings",
+                settings.to_str().unwrap(),
+                "--quiet",
+            ],
+            what,
+        );
+        assert!(!out.join("summary.json").exists());
+    }
+    refused_at_once(
+        &["hopper", "--out", "/proc/ihmpc-no-such-folder", "--quiet"],
+        "/proc/ihmpc-no-such-folder",
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

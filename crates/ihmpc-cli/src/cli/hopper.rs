@@ -56,8 +56,8 @@ struct PipelineArgs {
 enum HopperCommand {
     /// Print the full model (segments, contact, time step, state layout).
     Model(ModelArgs),
-    /// Step the dynamics: JSON lines `{"state": [10], "control": [2]}` on stdin, one
-    /// `{"next_state": [10]}` line per input on stdout.
+    /// Step the dynamics: JSON lines `{"state": [10], "control": [2]}` on stdin (no other keys,
+    /// each at most 1 MiB), one `{"next_state": [10]}` line per input on stdout.
     Step(StepArgs),
     /// Draw a trajectory file: filmstrip PNG and SVG, animated GIF.
     Draw(DrawArgs),
@@ -227,7 +227,34 @@ struct StepArgs {
     /// Simulate without the ground (ballistic flight).
     #[arg(long)]
     no_contact: bool,
+    /// Also print each step's mechanical energy before and after (J), the work of the hinge
+    /// torques (J), whether the ground took part, and the ground impulse on each end sphere
+    /// (N s, normal and tangential).
+    #[arg(long)]
+    report: bool,
 }
+
+/// Longest input line of `ihmpc hopper step` (bytes, without its newline): 1 MiB, a thousand
+/// times a step line; a longer line is refused after reading at most this much of it.
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
+/// One input line of `ihmpc hopper step`: exactly these keys, each once.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StepLine {
+    state: serde_json::Value,
+    control: serde_json::Value,
+}
+
+/// Names of the end spheres of [`hop::StepReport::impulses`], in their order.
+const SPHERE_NAMES: [&str; hop::dynamics::NC] = [
+    "foot_lower",
+    "foot_upper",
+    "lower_leg_lower",
+    "lower_leg_upper",
+    "upper_leg_lower",
+    "upper_leg_upper",
+];
 
 /// Options of the hopper benchmark (`ihmpc bench hopper`).
 #[derive(Args, Debug)]
@@ -340,9 +367,12 @@ fn model(a: &ModelArgs) -> Result<()> {
 }
 
 fn parse_vec<const N: usize>(v: &serde_json::Value, key: &str) -> Result<Vector<N>> {
-    let arr = v
-        .get(key)
-        .ok_or_else(|| anyhow!("missing key `{key}`"))?
+    vector_of(v.get(key).ok_or_else(|| anyhow!("missing key `{key}`"))?, key)
+}
+
+/// The value of `key` as a vector of `N` finite numbers.
+fn vector_of<const N: usize>(value: &serde_json::Value, key: &str) -> Result<Vector<N>> {
+    let arr = value
         .as_array()
         .ok_or_else(|| anyhow!("`{key}` must be an array of {N} numbers"))?;
     if arr.len() != N {
@@ -367,33 +397,83 @@ fn step(a: &StepArgs) -> Result<()> {
         h = h.without_contact();
     }
     let stdin = std::io::stdin();
+    let mut input = stdin.lock();
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    for (n, line) in stdin.lock().lines().enumerate() {
-        let lineno = n + 1;
-        let line = line.with_context(|| format!("reading stdin line {lineno}"))?;
+    let mut buf = Vec::new();
+    for lineno in 1.. {
+        let Some(line) = read_line(&mut input, &mut buf).with_context(|| format!("stdin line {lineno}"))?
+        else {
+            break;
+        };
         if line.trim().is_empty() {
             continue;
         }
         let parsed = (|| -> Result<(Vector<NX>, Vector<NU>)> {
-            let v: serde_json::Value = serde_json::from_str(&line).context("invalid JSON")?;
+            let v: serde_json::Value = serde_json::from_str(line).context("invalid JSON")?;
             if !v.is_object() {
                 bail!("expected an object {{\"state\": [...], \"control\": [...]}}");
             }
-            Ok((parse_vec::<NX>(&v, "state")?, parse_vec::<NU>(&v, "control")?))
+            // Parsed again into the strict form: unknown, missing and duplicate keys refused.
+            let l: StepLine = serde_json::from_str(line)?;
+            Ok((
+                vector_of::<NX>(&l.state, "state")?,
+                vector_of::<NU>(&l.control, "control")?,
+            ))
         })();
         let (x, u) = parsed.with_context(|| format!("stdin line {lineno}"))?;
         h.check_state(&x, "state")
             .with_context(|| format!("stdin line {lineno}"))?;
-        let next = h.step(&x, &u);
+        let report = h.step_report(&x, &u);
+        let next = report.next;
         if !next.iter().all(|v| v.is_finite()) {
             bail!("stdin line {lineno}: the step produced a non-finite state");
         }
-        let next: Vec<f64> = next.iter().copied().collect();
-        writeln!(out, "{}", json!({ "next_state": next }))?;
+        let next_vec: Vec<f64> = next.iter().copied().collect();
+        let line = if a.report {
+            let impulses: Vec<_> = report
+                .impulses
+                .iter()
+                .zip(SPHERE_NAMES)
+                .map(|(c, name)| json!({"sphere": name, "normal": c.normal, "tangential": c.tangential}))
+                .collect();
+            json!({
+                "next_state": next_vec,
+                "energy": h.energy(&x),
+                "next_energy": h.energy(&next),
+                "torque_work": h.torque_work(&x, &u, &next),
+                "in_contact": report.in_contact,
+                "impulses": impulses,
+            })
+        } else {
+            json!({ "next_state": next_vec })
+        };
+        writeln!(out, "{line}")?;
         out.flush()?;
     }
     Ok(())
+}
+
+/// The next line of `input` into `buf` without its line ending, `None` at the end of the
+/// input; an error for a line longer than [`MAX_LINE_BYTES`] (read no further than that) or
+/// not UTF-8.
+fn read_line<'b>(input: &mut impl BufRead, buf: &'b mut Vec<u8>) -> Result<Option<&'b str>> {
+    buf.clear();
+    let n = std::io::Read::take(&mut *input, MAX_LINE_BYTES as u64 + 1)
+        .read_until(b'\n', buf)
+        .context("reading stdin")?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if buf.last() == Some(&b'\n') {
+        buf.pop();
+    } else if buf.len() > MAX_LINE_BYTES {
+        bail!("line longer than {MAX_LINE_BYTES} bytes");
+    }
+    if buf.last() == Some(&b'\r') {
+        buf.pop();
+    }
+    Ok(Some(std::str::from_utf8(buf).context("not UTF-8")?))
 }
 
 /// The benchmark state: mid-stance, foot sphere on the ground and moving forward and down,
@@ -546,6 +626,7 @@ pub fn bench(a: &HopperBenchArgs) -> Result<()> {
 }
 
 fn draw(a: &DrawArgs) -> Result<()> {
+    check_gif_stride(a.gif_stride)?;
     let traj = Trajectory::from_file(&a.trajectory)?;
     let cfg = match &traj.config {
         Some(c) => c.clone(),
@@ -573,7 +654,7 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
     let mut config: PipelineConfig = match &a.settings {
         Some(p) => {
             let text = ihmpc::io::read_to_string(p)?;
-            serde_json::from_str(&text)
+            PipelineConfig::from_json(&text)
                 .with_context(|| format!("{}: invalid pipeline settings", p.display()))?
         }
         None => PipelineConfig::default(),
@@ -595,7 +676,8 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
     let s = hp::run(&config, out).context("hopper pipeline failed")?;
     let brief = json!({
         "cycle": {"mean_speed": s.cycle.mean_speed, "average_cost": s.cycle.average_cost,
-                  "max_dynamics_residual": s.cycle.max_dynamics_residual},
+                  "max_dynamics_residual": s.cycle.max_dynamics_residual,
+                  "speed_calibrated": s.cycle.speed_calibrated},
         "offline_seconds": s.offline_seconds,
         "ihmpc": {"mean_speed": s.ihmpc.mean_speed, "mpc_step_seconds_median": s.ihmpc.mpc_step_seconds_median,
                   "mean_iterations": s.ihmpc.mean_iterations, "success": s.ihmpc.outcome.success},
@@ -619,7 +701,7 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
 
 fn run_one(a: &RunArgs) -> Result<()> {
     use ihmpc_paper::experiments::hopper_pipeline as hp;
-    use ihmpc_paper::experiments::hopper_trials::{Controller, Criterion, Offline};
+    use ihmpc_paper::experiments::hopper_trials::{self, Controller, Criterion, Offline};
     let text = ihmpc::io::read_to_string(&a.init)?;
     let v: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{}: invalid JSON", a.init.display()))?;
@@ -630,13 +712,12 @@ fn run_one(a: &RunArgs) -> Result<()> {
         );
     }
     let start = parse_vec::<NX>(&v, "state").with_context(|| a.init.display().to_string())?;
-    if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        bail!("--seconds must be positive and finite, got {}", a.seconds);
-    }
+    let mut gait_config = ihmpc_paper::experiments::hopper::GaitConfig::default();
+    a.task.apply(&mut gait_config);
+    gait_config.validate().context("invalid task options")?;
+    let steps = hopper_trials::run_steps("--seconds", a.seconds, gait_config.hopper.time_step)?;
     check_horizon(a.horizon)?;
-    if a.gif_stride == 0 {
-        bail!("--gif-stride must be at least 1");
-    }
+    check_gif_stride(a.gif_stride)?;
     let mut plant_config = match &a.plant_config {
         Some(p) => HopperConfig::from_file(p).context("--plant-config")?,
         None => HopperConfig::default(),
@@ -645,19 +726,18 @@ fn run_one(a: &RunArgs) -> Result<()> {
         plant_config.torque_limit = t;
     }
     let plant = Hopper::new(plant_config).context("--plant-config")?;
-    plant
-        .check_state(&start, "state")
-        .with_context(|| a.init.display().to_string())?;
-    let mut gait_config = ihmpc_paper::experiments::hopper::GaitConfig::default();
-    a.task.apply(&mut gait_config);
-    let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
-    if (plant.time_step() - gait.hopper.time_step()).abs() > 1e-15 {
+    if (plant.time_step() - gait_config.hopper.time_step).abs() > 1e-15 {
         bail!(
             "--plant-config: time_step {} differs from the planner's {}",
             plant.time_step(),
-            gait.hopper.time_step()
+            gait_config.hopper.time_step
         );
     }
+    plant
+        .check_state(&start, "state")
+        .with_context(|| a.init.display().to_string())?;
+    ihmpc::io::writable_dir(&a.out).context("--out")?;
+    let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
     let controller = match a.controller {
         ControllerArg::Ihmpc => Controller::Ihmpc,
         ControllerArg::Mpc => Controller::Mpc,
@@ -667,10 +747,8 @@ fn run_one(a: &RunArgs) -> Result<()> {
         value: &fit.value,
         restart_every_step: !a.no_restarts,
     };
-    let steps = ((a.seconds / plant.time_step()).round() as usize).max(1);
     let criterion = Criterion::for_gait(&gait);
     let (run, outcome) = off.trial(&plant, controller, a.horizon, &start, steps, &[], &criterion)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let traj =
         Trajectory::new(plant.time_step(), &run.states, Some(&run.controls)).with_config(plant.config());
     ihmpc::io::write_json(&a.out.join("trajectory.json"), &traj)?;
@@ -685,6 +763,7 @@ fn run_one(a: &RunArgs) -> Result<()> {
         "torque_limit": plant.config().torque_limit,
         "target_speed": gait.cost.target_speed,
         "gait_speed": gait_config.gait_speed,
+        "speed_calibrated": gait.speed_calibrated,
         "seconds": a.seconds,
         "cycle_mean_speed": gait.summary.mean_speed,
     });
@@ -757,6 +836,13 @@ fn live(a: &LiveArgs) -> Result<()> {
         }
         lh::serve(&listener, session, true, Some(&a.host), &stop).context("serving the live view")
     })
+}
+
+fn check_gif_stride(stride: usize) -> Result<()> {
+    if stride == 0 {
+        bail!("--gif-stride must be at least 1");
+    }
+    Ok(())
 }
 
 fn check_horizon(h: usize) -> Result<()> {
