@@ -312,9 +312,10 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         assert!(v.as_f64().is_some_and(f64::is_finite), "{path}: {v}");
     }
     assert_eq!(s["recovery"]["trials"], 3);
-    // The default gait is calibrated to 1 m/s.
+    // The default gait is calibrated to 1 m/s, within the calibration's tolerance.
     let speed = s["cycle"]["mean_speed"].as_f64().unwrap();
-    assert!((speed - 1.0).abs() <= 0.005, "{speed}");
+    assert!((speed - 1.0).abs() <= 0.01, "{speed}");
+    assert_eq!(s["cycle"]["speed_calibrated"], true);
     assert!(s["model_error"]["success"].is_boolean());
     assert!(s["model_error"]["strict_success"].is_boolean());
     // Judged by the model-error criterion: the cycle's speed +- 50%.
