@@ -105,11 +105,9 @@ fn model_prints_segments_and_layout() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("top_length"));
 }
 
-#[test]
-fn draw_writes_the_figures() {
-    let dir = std::env::temp_dir().join(format!("ihmpc-hopper-draw-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let states: Vec<Vec<f64>> = (0..12)
+/// Twelve states of a chain sliding and tipping over, for the drawing tests.
+fn drawn_states() -> Vec<Vec<f64>> {
+    (0..12)
         .map(|i| {
             vec![
                 0.05 * i as f64,
@@ -124,7 +122,14 @@ fn draw_writes_the_figures() {
                 0.0,
             ]
         })
-        .collect();
+        .collect()
+}
+
+#[test]
+fn draw_writes_the_figures() {
+    let dir = std::env::temp_dir().join(format!("ihmpc-hopper-draw-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let states = drawn_states();
     let traj = serde_json::json!({"time_step": 0.02, "states": states});
     let path = dir.join("traj.json");
     std::fs::write(&path, traj.to_string()).unwrap();
@@ -495,22 +500,7 @@ fn step_report_gives_energy_and_contact_impulses() {
 #[test]
 fn draw_draws_as_many_frames_as_asked_and_refuses_a_zero_stride() {
     let dir = temp_dir("draw-frames");
-    let states: Vec<Vec<f64>> = (0..12)
-        .map(|i| {
-            vec![
-                0.05 * i as f64,
-                0.4,
-                0.1 * i as f64,
-                -0.3,
-                0.4,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ]
-        })
-        .collect();
+    let states = drawn_states();
     let path = dir.join("traj.json");
     std::fs::write(
         &path,
