@@ -65,7 +65,8 @@ def main():
     print(json.dumps(out, indent=2))
 
 
-def time_state(m, d, state, control, a):
+def resetter(d, state, control):
+    """A function that puts `state` (qpos, qvel) and `control` back into `d`."""
     q0 = np.array(state[:5])
     v0 = np.array(state[5:])
     u0 = np.array(control)
@@ -74,6 +75,12 @@ def time_state(m, d, state, control, a):
         d.qpos[:] = q0
         d.qvel[:] = v0
         d.ctrl[:] = u0
+
+    return reset
+
+
+def time_state(m, d, state, control, a):
+    reset = resetter(d, state, control)
 
     reset()
     mujoco.mj_forward(m, d)
@@ -113,14 +120,7 @@ def time_substeps(m, d, state, control, a, n):
     Jacobians of the control step as the product of `n` forward-difference transitions."""
     dt = m.opt.timestep
     m.opt.timestep = dt / n
-    q0 = np.array(state[:5])
-    v0 = np.array(state[5:])
-    u0 = np.array(control)
-
-    def reset():
-        d.qpos[:] = q0
-        d.qvel[:] = v0
-        d.ctrl[:] = u0
+    reset = resetter(d, state, control)
 
     def steps():
         reset()

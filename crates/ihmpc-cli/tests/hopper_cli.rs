@@ -340,7 +340,7 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
         (r#"{"no_such_setting": 1}"#, "no_such_setting"),
         (r#"{"starts": {"air_clearance": [1.0, 0.2]}}"#, "air_clearance"),
         (r#"{"gait": {"gait_speed": 0}}"#, "gait_speed"),
-        (r#"{"torque_limit": -5}"#, "torque_limit"),
+        (r#"{"gait": {"hopper": {"torque_limit": -5}}}"#, "torque_limit"),
         (r#"{"model_error_sweep": [0.6, -0.7]}"#, "model_error_sweep"),
     ] {
         std::fs::write(&settings, text).unwrap();
