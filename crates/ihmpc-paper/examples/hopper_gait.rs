@@ -17,6 +17,7 @@
 //! `w sin(1.7 k)` on coordinate `k`, and print its distance to the cycle over the last period.
 
 use ihmpc::controller::IhmpcOptions;
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost};
 use ihmpc_paper::experiments::hopper::{self, GaitConfig, Tracking};
 
@@ -360,7 +361,7 @@ struct PhaseTerminal<'a> {
     i: usize,
 }
 
-impl ihmpc::model::TerminalCost<10> for PhaseTerminal<'_> {
+impl ihmpc::model::TerminalCost<Const<10>> for PhaseTerminal<'_> {
     fn cost(&self, x: &ihmpc::model::Vector<10>) -> f64 {
         self.value.evaluate(self.i, x)
     }
@@ -382,7 +383,7 @@ fn phase_terminal_mpc(
 ) -> anyhow::Result<()> {
     let n = gait.cycle.len();
     let hz = opts.horizon;
-    let mut ddp = ihmpc::ddp::Ddp::<10, 2>::new(hz, opts.ddp.clone())?;
+    let mut ddp = ihmpc::ddp::Ddp::<Const<10>, Const<2>>::new(hz, opts.ddp.clone())?;
     let mut x = gait.cycle.states[0];
     let x_start = gait.hopper.com(&x).0[0];
     let init: Vec<_> = (0..hz).map(|k| gait.cycle.controls[k % n]).collect();

@@ -32,6 +32,7 @@
 
 use ihmpc::controller::{CycleTerminal, Ihmpc, IhmpcOptions};
 use ihmpc::ddp::{ControlLimits, Ddp, DdpOptions, WarmStart};
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, TerminalCost, Vector};
 use ihmpc::value::{self, ValueFitOptions, ValueModel};
 use ihmpc_paper::experiments::point2d::{self, Point2dConfig};
@@ -39,7 +40,7 @@ use ihmpc_paper::mdp;
 use ihmpc_paper::systems::point2d::Point2d;
 use rayon::prelude::*;
 
-fn limits(p: &Point2d) -> ControlLimits<1> {
+fn limits(p: &Point2d) -> ControlLimits<Const<1>> {
     ControlLimits::new(Vector::<1>::new(p.u_min), Vector::<1>::new(p.u_max)).expect("valid bounds")
 }
 
@@ -343,7 +344,7 @@ fn main() -> anyhow::Result<()> {
         let us: Vec<f64> = (0..grid.len())
             .into_par_iter()
             .map_init(
-                || Ddp::<2, 1>::new(h, options.ddp.clone()).expect("valid horizon"),
+                || Ddp::<Const<2>, Const<1>>::new(h, options.ddp.clone()).expect("valid horizon"),
                 |ddp, k| {
                     let x = grid.node(k);
                     let mut xi = x;

@@ -4,6 +4,7 @@ use ihmpc::cycle::{
     self, Closure, ControlDerivative, CycleOptions, InverseDynamicsOptions, LimitCycle, Ring, StopReason,
     invdyn, penalty_objective,
 };
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, Vector, fd};
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
@@ -189,8 +190,8 @@ fn gradient_error<D, C>(
     free: &[usize],
 ) -> (f64, f64)
 where
-    D: Dynamics<2, 1>,
-    C: RunningCost<2, 1>,
+    D: Dynamics<Const<2>, Const<1>>,
+    C: RunningCost<Const<2>, Const<1>>,
 {
     let ev = penalty_objective(d, c, ring, lambda, opts).unwrap();
     let f = |r: &Ring<2>| penalty_objective(d, c, r, lambda, opts).unwrap().objective;
@@ -221,8 +222,8 @@ where
 
 fn assert_gradient<D, C>(d: &D, c: &C, ring: &Ring<2>, lambda: f64, opts: &CycleOptions<2, 1>, free: &[usize])
 where
-    D: Dynamics<2, 1>,
-    C: RunningCost<2, 1>,
+    D: Dynamics<Const<2>, Const<1>>,
+    C: RunningCost<Const<2>, Const<1>>,
 {
     let (worst, scale) = gradient_error(d, c, ring, lambda, opts, free);
     // Central differences with step 1e-6: truncation O(1e-12), rounding O(1e-16 |f| / 1e-6).
@@ -406,7 +407,7 @@ fn inverse_dynamics_recovers_the_control() {
     // Two controls, coupled and nonlinear.
     #[derive(Clone, Copy)]
     struct Arm;
-    impl Dynamics<3, 2> for Arm {
+    impl Dynamics<Const<3>, Const<2>> for Arm {
         fn step(&self, x: &Vector<3>, u: &Vector<2>) -> Vector<3> {
             let h = 0.1;
             Vector::<3>::new(
@@ -454,7 +455,7 @@ fn inverse_dynamics_recovers_the_control() {
 /// ~ 1.1: every trial ring that crosses the line must be rejected, none may leak out.
 struct Cliff(DoubleIntegrator);
 
-impl Dynamics<2, 1> for Cliff {
+impl Dynamics<Const<2>, Const<1>> for Cliff {
     fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
         if x[0] > 0.8 {
             Vector::<2>::repeat(f64::NAN)
@@ -484,7 +485,7 @@ fn non_finite_model_is_reported_not_propagated() {
 
     // A model that is never finite: an error naming the initial ring, not a NaN cycle.
     struct Broken;
-    impl Dynamics<2, 1> for Broken {
+    impl Dynamics<Const<2>, Const<1>> for Broken {
         fn step(&self, _x: &Vector<2>, _u: &Vector<1>) -> Vector<2> {
             Vector::<2>::repeat(f64::INFINITY)
         }
@@ -498,7 +499,7 @@ fn non_finite_model_is_reported_not_propagated() {
         p: DoubleIntegrator,
         broken: bool,
     }
-    impl Dynamics<2, 1> for Switch {
+    impl Dynamics<Const<2>, Const<1>> for Switch {
         fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
             if self.broken {
                 Vector::<2>::repeat(f64::NAN)
@@ -703,7 +704,7 @@ fn control_limits_and_budgets() {
 
 /// Small systems with known cycles for the tests above.
 mod systems {
-    use ihmpc::model::{Contraction, Dynamics, Linearization, Matrix, RunningCost, Vector};
+    use ihmpc::model::{Const, Contraction, Dynamics, Linearization, Matrix, RunningCost, Vector};
 
     /// `x1' = x1 + h x2, x2' = x2 + h u` with the ring cost `h [w (x1^2 + x2^2 - 1)^2 + (r/2) u^2]`.
     #[derive(Clone, Copy, Debug)]
@@ -713,13 +714,13 @@ mod systems {
         pub r: f64,
     }
 
-    impl Dynamics<2, 1> for DoubleIntegrator {
+    impl Dynamics<Const<2>, Const<1>> for DoubleIntegrator {
         fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
             Vector::<2>::new(x[0] + self.h * x[1], x[1] + self.h * u[0])
         }
     }
 
-    impl RunningCost<2, 1> for DoubleIntegrator {
+    impl RunningCost<Const<2>, Const<1>> for DoubleIntegrator {
         fn cost(&self, x: &Vector<2>, u: &Vector<1>) -> f64 {
             let q = x[0] * x[0] + x[1] * x[1] - 1.0;
             self.h * (self.w * q * q + 0.5 * self.r * u[0] * u[0])
@@ -761,14 +762,14 @@ mod systems {
         pub r: f64,
     }
 
-    impl Dynamics<2, 2> for DampedRotation {
+    impl Dynamics<Const<2>, Const<2>> for DampedRotation {
         fn step(&self, x: &Vector<2>, u: &Vector<2>) -> Vector<2> {
             let (s, c) = self.alpha.sin_cos();
             Vector::<2>::new(c * x[0] - s * x[1], s * x[0] + c * x[1]) * self.rho + u * self.h
         }
     }
 
-    impl RunningCost<2, 2> for DampedRotation {
+    impl RunningCost<Const<2>, Const<2>> for DampedRotation {
         fn cost(&self, x: &Vector<2>, u: &Vector<2>) -> f64 {
             let q = x.norm_squared() - 1.0;
             self.h * (self.w * q * q + 0.5 * self.r * u.norm_squared())
@@ -798,7 +799,7 @@ mod systems {
         pub k: f64,
     }
 
-    impl Dynamics<2, 1> for NonlinearPendulum {
+    impl Dynamics<Const<2>, Const<1>> for NonlinearPendulum {
         fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
             let acc =
                 -x[0].sin() - self.b * x[1] + self.k * (u[0] + 0.5 * u[0].sin()) * (1.0 + 0.5 * x[0].cos());
@@ -807,7 +808,7 @@ mod systems {
         }
 
         /// Exact Jacobians (checked against central differences in the tests).
-        fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<2, 1> {
+        fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<Const<2>, Const<1>> {
             let (q, u) = (x[0], u[0]);
             let (g, gp) = (u + 0.5 * u.sin(), 1.0 + 0.5 * u.cos());
             let c = 1.0 + 0.5 * q.cos();
@@ -823,7 +824,12 @@ mod systems {
         }
 
         /// Exact second-order terms.
-        fn contract_hessian(&self, x: &Vector<2>, u: &Vector<1>, w: &Vector<2>) -> Contraction<2, 1> {
+        fn contract_hessian(
+            &self,
+            x: &Vector<2>,
+            u: &Vector<1>,
+            w: &Vector<2>,
+        ) -> Contraction<Const<2>, Const<1>> {
             let (q, u) = (x[0], u[0]);
             let (g, gp, gpp) = (u + 0.5 * u.sin(), 1.0 + 0.5 * u.cos(), -0.5 * u.sin());
             let s = self.h * self.h * w[0] + self.h * w[1];
@@ -836,7 +842,7 @@ mod systems {
         }
     }
 
-    impl RunningCost<2, 1> for NonlinearPendulum {
+    impl RunningCost<Const<2>, Const<1>> for NonlinearPendulum {
         fn cost(&self, x: &Vector<2>, u: &Vector<1>) -> f64 {
             self.h * ((x[0] - 0.3).powi(2) + 0.1 * x[1] * x[1] + 0.05 * u[0] * u[0])
         }
@@ -851,14 +857,14 @@ mod systems {
         pub b: f64,
     }
 
-    impl Dynamics<2, 1> for Walker {
+    impl Dynamics<Const<2>, Const<1>> for Walker {
         fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
             let v = x[1] + self.h * (u[0] - self.b * x[1]);
             Vector::<2>::new(x[0] + self.h * v, v)
         }
     }
 
-    impl RunningCost<2, 1> for Walker {
+    impl RunningCost<Const<2>, Const<1>> for Walker {
         fn cost(&self, x: &Vector<2>, u: &Vector<1>) -> f64 {
             self.h * (10.0 * (x[1] - 1.0).powi(2) + 0.01 * u[0] * u[0])
         }
@@ -889,7 +895,7 @@ mod systems {
         pub h: f64,
     }
 
-    impl Dynamics<2, 1> for Skewed {
+    impl Dynamics<Const<2>, Const<1>> for Skewed {
         fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
             let (h, u) = (self.h, u[0]);
             Vector::<2>::new(
@@ -898,7 +904,7 @@ mod systems {
             )
         }
 
-        fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<2, 1> {
+        fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<Const<2>, Const<1>> {
             let (h, uu) = (self.h, u[0]);
             Linearization {
                 next: self.step(x, u),
@@ -907,7 +913,12 @@ mod systems {
             }
         }
 
-        fn contract_hessian(&self, x: &Vector<2>, u: &Vector<1>, w: &Vector<2>) -> Contraction<2, 1> {
+        fn contract_hessian(
+            &self,
+            x: &Vector<2>,
+            u: &Vector<1>,
+            w: &Vector<2>,
+        ) -> Contraction<Const<2>, Const<1>> {
             let (h, u) = (self.h, u[0]);
             Contraction {
                 xx: Matrix::<2, 2>::zeros(),
@@ -917,7 +928,7 @@ mod systems {
         }
     }
 
-    impl RunningCost<2, 1> for Skewed {
+    impl RunningCost<Const<2>, Const<1>> for Skewed {
         fn cost(&self, x: &Vector<2>, u: &Vector<1>) -> f64 {
             let q = x.norm_squared() - 1.0;
             self.h * (q * q + 0.5 * u[0] * u[0])

@@ -2,6 +2,7 @@
 //! differences, and the behaviour of a nonlinear swing-up.
 
 use ihmpc::ddp::{ControlLimits, Ddp, DdpOptions, StopReason, WarmStart};
+use ihmpc::model::Const;
 use ihmpc::model::fd::{self, FiniteDifferences};
 use ihmpc::model::{Dynamics, NoTerminalCost, RunningCost, Vector};
 use ihmpc_paper::systems::lqr::Lqr;
@@ -27,7 +28,7 @@ fn lqr_one_iteration<const NX: usize, const NU: usize>(seed: u64, horizon: usize
         max_iterations: 1,
         ..DdpOptions::default()
     };
-    let mut ddp = Ddp::<NX, NU>::new(horizon, options).unwrap();
+    let mut ddp = Ddp::<Const<NX>, Const<NU>>::new(horizon, options).unwrap();
     let s = ddp
         .solve(&sys, &sys, &sys, &x0, WarmStart::Controls(&init))
         .unwrap();
@@ -68,7 +69,7 @@ fn lqr_converged_after_one_iteration() {
     let sys = Lqr::<4, 2>::random_stable(7);
     let x0 = Vector::<4>::new(1.0, -1.0, 0.5, 0.0);
     let init = vec![Vector::<2>::new(3.0, -2.0); 40];
-    let mut ddp = Ddp::<4, 2>::new(40, DdpOptions::default()).unwrap();
+    let mut ddp = Ddp::<Const<4>, Const<2>>::new(40, DdpOptions::default()).unwrap();
     let s = ddp
         .solve(&sys, &sys, &sys, &x0, WarmStart::Controls(&init))
         .unwrap();
@@ -81,7 +82,7 @@ fn pendulum_costs(second_order: bool, iterations: usize) -> Vec<f64> {
     let horizon = 100;
     let x0 = Vector::<2>::zeros();
     let init = vec![Vector::<1>::zeros(); horizon];
-    let mut ddp = Ddp::<2, 1>::new(
+    let mut ddp = Ddp::<Const<2>, Const<1>>::new(
         horizon,
         DdpOptions {
             second_order,
@@ -126,7 +127,7 @@ fn pendulum_swing_up_decreases_monotonically_and_converges() {
 fn pendulum_swing_up_reaches_the_top() {
     let p = Pendulum::default();
     let horizon = 100;
-    let mut ddp = Ddp::<2, 1>::new(horizon, DdpOptions::default()).unwrap();
+    let mut ddp = Ddp::<Const<2>, Const<1>>::new(horizon, DdpOptions::default()).unwrap();
     let init = vec![Vector::<1>::zeros(); horizon];
     let s = ddp
         .solve(&p, &p, &p, &Vector::zeros(), WarmStart::Controls(&init))
@@ -208,7 +209,7 @@ fn solver_with_finite_difference_derivatives_matches_exact() {
     let horizon = 60;
     let init = vec![Vector::<1>::zeros(); horizon];
     let run = |exact: bool| {
-        let mut ddp = Ddp::<2, 1>::new(horizon, DdpOptions::default()).unwrap();
+        let mut ddp = Ddp::<Const<2>, Const<1>>::new(horizon, DdpOptions::default()).unwrap();
         let s = if exact {
             ddp.solve(&p, &p, &p, &Vector::zeros(), WarmStart::Controls(&init))
                 .unwrap()
@@ -236,7 +237,7 @@ fn box_limits_are_respected() {
     let horizon = 120;
     let limit = 3.0; // below g/l: the pendulum must pump
     for second_order in [true, false] {
-        let mut ddp = Ddp::<2, 1>::new(
+        let mut ddp = Ddp::<Const<2>, Const<1>>::new(
             horizon,
             DdpOptions {
                 second_order,
@@ -270,7 +271,7 @@ fn box_limits_are_respected() {
 /// The pendulum, but its dynamics return NaN once the angle exceeds a threshold.
 struct Fragile(Pendulum, f64);
 
-impl Dynamics<2, 1> for Fragile {
+impl Dynamics<Const<2>, Const<1>> for Fragile {
     fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
         if x[0].abs() > self.1 {
             Vector::repeat(f64::NAN)
@@ -286,7 +287,7 @@ fn nan_dynamics_stop_cleanly_without_nan_output() {
     let f = Fragile(p, 1.0);
     let horizon = 80;
     let init = vec![Vector::<1>::zeros(); horizon];
-    let mut ddp = Ddp::<2, 1>::new(horizon, DdpOptions::default()).unwrap();
+    let mut ddp = Ddp::<Const<2>, Const<1>>::new(horizon, DdpOptions::default()).unwrap();
     let s = ddp
         .solve(&f, &p, &p, &Vector::zeros(), WarmStart::Controls(&init))
         .unwrap();
@@ -308,17 +309,17 @@ fn nan_dynamics_stop_cleanly_without_nan_output() {
 
     // Non-finite derivatives: stop with a reason, trajectory finite.
     struct NanJac(Pendulum);
-    impl Dynamics<2, 1> for NanJac {
+    impl Dynamics<Const<2>, Const<1>> for NanJac {
         fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
             self.0.step(x, u)
         }
-        fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> ihmpc::model::Linearization<2, 1> {
+        fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> ihmpc::model::Linearization<Const<2>, Const<1>> {
             let mut l = self.0.linearize(x, u);
             l.fx[(0, 0)] = f64::NAN;
             l
         }
     }
-    let mut ddp = Ddp::<2, 1>::new(horizon, DdpOptions::default()).unwrap();
+    let mut ddp = Ddp::<Const<2>, Const<1>>::new(horizon, DdpOptions::default()).unwrap();
     let s = ddp
         .solve(&NanJac(p), &p, &p, &Vector::zeros(), WarmStart::Controls(&init))
         .unwrap();
@@ -328,19 +329,19 @@ fn nan_dynamics_stop_cleanly_without_nan_output() {
 
 #[test]
 fn bad_inputs_are_rejected() {
-    assert!(Ddp::<2, 1>::new(0, DdpOptions::default()).is_err());
-    let o = DdpOptions::<1> {
+    assert!(Ddp::<Const<2>, Const<1>>::new(0, DdpOptions::default()).is_err());
+    let o = DdpOptions::<Const<1>> {
         mu_factor: 0.5,
         ..DdpOptions::default()
     };
     assert!(
-        Ddp::<2, 1>::new(10, o)
+        Ddp::<Const<2>, Const<1>>::new(10, o)
             .unwrap_err()
             .to_string()
             .contains("mu_factor")
     );
     let p = Pendulum::default();
-    let mut ddp = Ddp::<2, 1>::new(10, DdpOptions::default()).unwrap();
+    let mut ddp = Ddp::<Const<2>, Const<1>>::new(10, DdpOptions::default()).unwrap();
     let short = vec![Vector::<1>::zeros(); 3];
     let e = ddp
         .solve(
@@ -368,7 +369,7 @@ fn bad_inputs_are_rejected() {
 fn time_budget_stops_the_solver() {
     let p = Pendulum::default();
     let horizon = 100;
-    let mut ddp = Ddp::<2, 1>::new(
+    let mut ddp = Ddp::<Const<2>, Const<1>>::new(
         horizon,
         DdpOptions {
             max_seconds: Some(1e-9),
@@ -387,7 +388,7 @@ fn time_budget_stops_the_solver() {
 #[test]
 fn shift_is_the_mpc_warm_start() {
     let sys = Lqr::<2, 1>::random_stable(3);
-    let mut ddp = Ddp::<2, 1>::new(5, DdpOptions::default()).unwrap();
+    let mut ddp = Ddp::<Const<2>, Const<1>>::new(5, DdpOptions::default()).unwrap();
     let init: Vec<Vector<1>> = (0..5).map(|i| Vector::<1>::new(i as f64)).collect();
     ddp.solve(
         &sys,

@@ -1,6 +1,7 @@
 //! Closed-loop hopper experiments at small sizes (paper §VII-B, §IV): a recovery from a mild
 //! perturbation, an upside-down start, plain MPC falling, pushes, and a diverging plant.
 
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, Vector};
 use ihmpc_paper::experiments::hopper;
 use ihmpc_paper::experiments::hopper_trials::{
@@ -111,7 +112,7 @@ fn pushes_change_the_centre_of_mass_velocity_and_are_survived() {
 /// A plant whose state turns non-finite after a few steps.
 struct Exploding;
 
-impl Dynamics<NX, NU> for Exploding {
+impl Dynamics<Const<NX>, Const<NU>> for Exploding {
     fn step(&self, x: &Vector<NX>, u: &Vector<NU>) -> Vector<NX> {
         let next = gait().hopper.step(x, u);
         if x[0] > 0.05 { next * f64::NAN } else { next }

@@ -1,6 +1,7 @@
 //! The average-cost MDP solver: against a problem with a known average cost, against plain
 //! relative value iteration, and on the 2D problem of §VII-A at a reduced grid.
 
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc_paper::mdp::{Grid2, MdpSettings, cycle_distance, limit_cycle, solve};
 use ihmpc_paper::systems::point2d::{Point2d, periodic_optimum};
@@ -18,13 +19,13 @@ struct Convex {
     v: f64,
 }
 
-impl Dynamics<2, 1> for Convex {
+impl Dynamics<Const<2>, Const<1>> for Convex {
     fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
         Vector::<2>::new(x[0] + self.h * x[1], x[1] + self.h * u[0])
     }
 }
 
-impl RunningCost<2, 1> for Convex {
+impl RunningCost<Const<2>, Const<1>> for Convex {
     fn cost(&self, x: &Vector<2>, u: &Vector<1>) -> f64 {
         (x[0] - self.a).powi(2) + (x[1] - self.v).powi(2) + 0.5 * u[0] * u[0]
     }
@@ -70,7 +71,7 @@ fn convex_problem_has_the_known_average_cost() {
 
 /// Relative value iteration with the aperiodicity transform `T' = (1 - tau) I + tau T`, on a
 /// finite control set: an independent computation of the same MDP.
-fn relative_value_iteration<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+fn relative_value_iteration<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     m: &M,
     grid: &Grid2,
     controls: &[f64],

@@ -4,6 +4,7 @@
 //! (docs/point2d.md, "IHMPC against the MDP").
 
 use ihmpc::ddp::{Ddp, WarmStart};
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, Vector};
 use ihmpc_paper::experiments::point2d::{
     AGREEMENT_FRACTION, DISTANCE_BANDS, Point2dConfig, agreement_by_distance, distance_from_cycle,
@@ -41,7 +42,7 @@ fn horizon_12_is_limited_by_the_terminal_models_far_from_the_cycle() {
     let weights = model.default_weights();
     let exact = evaluate_policy_grid_with(
         &grid,
-        || Ddp::<2, 1>::new(h, ddp_options.clone()).unwrap(),
+        || Ddp::<Const<2>, Const<1>>::new(h, ddp_options.clone()).unwrap(),
         |ddp, x| {
             let mut xi = *x;
             let mut init = Vec::with_capacity(h);

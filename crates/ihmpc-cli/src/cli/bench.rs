@@ -3,6 +3,7 @@
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use ihmpc::ddp::{Ddp, DdpOptions, WarmStart};
+use ihmpc::model::Const;
 use ihmpc::model::{
     Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector,
 };
@@ -103,17 +104,22 @@ impl<const NX: usize, const NU: usize> AffineQuadratic<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> Dynamics<NX, NU> for AffineQuadratic<NX, NU> {
+impl<const NX: usize, const NU: usize> Dynamics<Const<NX>, Const<NU>> for AffineQuadratic<NX, NU> {
     fn step(&self, x: &Vector<NX>, u: &Vector<NU>) -> Vector<NX> {
         self.lqr.step(x, u)
     }
-    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<NX, NU> {
+    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<Const<NX>, Const<NU>> {
         self.lqr.linearize(x, u)
     }
-    fn contract_hessian(&self, x: &Vector<NX>, u: &Vector<NU>, w: &Vector<NX>) -> Contraction<NX, NU> {
+    fn contract_hessian(
+        &self,
+        x: &Vector<NX>,
+        u: &Vector<NU>,
+        w: &Vector<NX>,
+    ) -> Contraction<Const<NX>, Const<NU>> {
         self.lqr.contract_hessian(x, u, w)
     }
-    fn linearize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut Linearization<NX, NU>) {
+    fn linearize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut Linearization<Const<NX>, Const<NU>>) {
         self.lqr.linearize_into(x, u, out)
     }
     fn is_affine(&self) -> bool {
@@ -121,30 +127,35 @@ impl<const NX: usize, const NU: usize> Dynamics<NX, NU> for AffineQuadratic<NX, 
     }
 }
 
-impl<const NX: usize, const NU: usize> RunningCost<NX, NU> for AffineQuadratic<NX, NU> {
+impl<const NX: usize, const NU: usize> RunningCost<Const<NX>, Const<NU>> for AffineQuadratic<NX, NU> {
     fn cost(&self, x: &Vector<NX>, u: &Vector<NU>) -> f64 {
         RunningCost::cost(&self.lqr, x, u) + self.q.dot(x) + self.r.dot(u)
     }
-    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<NX, NU> {
+    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<Const<NX>, Const<NU>> {
         let mut out = RunningCost::quadratize(&self.lqr, x, u);
         self.add_linear_terms(x, u, &mut out);
         out
     }
-    fn quadratize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<NX, NU>) {
-        self.lqr.quadratize_into(x, u, out);
+    fn quadratize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<Const<NX>, Const<NU>>) {
+        RunningCost::quadratize_into(&self.lqr, x, u, out);
         self.add_linear_terms(x, u, out);
     }
 }
 
 impl<const NX: usize, const NU: usize> AffineQuadratic<NX, NU> {
-    fn add_linear_terms(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<NX, NU>) {
+    fn add_linear_terms(
+        &self,
+        x: &Vector<NX>,
+        u: &Vector<NU>,
+        out: &mut CostQuadratic<Const<NX>, Const<NU>>,
+    ) {
         out.l += self.q.dot(x) + self.r.dot(u);
         out.lx += self.q;
         out.lu += self.r;
     }
 }
 
-impl<const NX: usize, const NU: usize> TerminalCost<NX> for AffineQuadratic<NX, NU> {
+impl<const NX: usize, const NU: usize> TerminalCost<Const<NX>> for AffineQuadratic<NX, NU> {
     fn cost(&self, x: &Vector<NX>) -> f64 {
         TerminalCost::cost(&self.lqr, x) + self.q.dot(x)
     }
@@ -216,14 +227,14 @@ fn time_solve<M, const NX: usize, const NU: usize>(
     init: &[Vector<NU>],
 ) -> Result<serde_json::Value>
 where
-    M: Dynamics<NX, NU> + RunningCost<NX, NU> + TerminalCost<NX>,
+    M: Dynamics<Const<NX>, Const<NU>> + RunningCost<Const<NX>, Const<NU>> + TerminalCost<Const<NX>>,
 {
     let options = DdpOptions {
         second_order: matches!(a.variant, Variant::Ddp),
         max_iterations: 1,
         ..DdpOptions::default()
     };
-    let mut ddp = Ddp::<NX, NU>::new(a.horizon, options)?;
+    let mut ddp = Ddp::<Const<NX>, Const<NU>>::new(a.horizon, options)?;
     let mut times = Vec::with_capacity(a.repeats);
     let mut last = None;
     for r in 0..a.warmup + a.repeats {
@@ -326,7 +337,7 @@ mod tests {
             max_iterations: 1,
             ..DdpOptions::default()
         };
-        let mut ddp = Ddp::<12, 3>::new(100, options).unwrap();
+        let mut ddp = Ddp::<Const<12>, Const<3>>::new(100, options).unwrap();
         let s = ddp
             .solve(&sys, &sys, &sys, &x0, WarmStart::Controls(&init))
             .unwrap();

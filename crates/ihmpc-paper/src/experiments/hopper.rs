@@ -11,6 +11,7 @@ use ihmpc::cycle::{
     self, Closure, ControlDerivative, CycleOptions, CycleReport, InverseDynamicsOptions, LimitCycle, Ring,
 };
 use ihmpc::error::{Error, Result};
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::{self, FitReport, ValueFitOptions, ValueModel};
 use serde::{Deserialize, Serialize};
@@ -775,7 +776,7 @@ pub struct TrackingReport {
 /// Stage 2: simulate `plant` from the cycle's first state for `cycles` periods under
 /// `tracking`, and measure the drift away from the cycle (the cycle's own controls with the
 /// value fit's gains). A plant state that turns non-finite ends the run with an error.
-pub fn track_cycle<D: Dynamics<NX, NU>>(
+pub fn track_cycle<D: Dynamics<Const<NX>, Const<NU>>>(
     plant: &D,
     com: &Hopper,
     value: &ValueModel<NX, NU>,
@@ -861,8 +862,8 @@ pub fn fit_value<D, C>(
     options: &ValueFitOptions,
 ) -> Result<ValueStage>
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU>,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>>,
 {
     let t = Instant::now();
     let (init, backward) = value::backward_integration(dynamics, cost, cycle, options)?;
@@ -936,8 +937,8 @@ pub fn run_ihmpc<D, P>(
     steps: usize,
 ) -> Result<(MpcReport, Vec<Vector<NX>>)>
 where
-    D: Dynamics<NX, NU>,
-    P: Dynamics<NX, NU>,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    P: Dynamics<Const<NX>, Const<NU>>,
 {
     if steps == 0 {
         return Err(Error::invalid("steps", "must be at least 1"));
@@ -981,8 +982,8 @@ where
 /// IHMPC started on the cycle to stay on it. Returns `max_i |k(i)|` and `max_i |Q_u(i)|`.
 pub fn cycle_stationarity<D, C>(dynamics: &D, cost: &C, value: &ValueModel<NX, NU>, mu: f64) -> (f64, f64)
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU>,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>>,
 {
     let n = value.len();
     let (mut kmax, mut qmax): (f64, f64) = (0.0, 0.0);

@@ -18,6 +18,7 @@ use ihmpc::controller::closed_loop::{self, Record};
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::ddp::ControlLimits;
 use ihmpc::error::{Error, Result};
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::ValueModel;
 use rand::SeedableRng;
@@ -152,9 +153,9 @@ pub fn simulate<D, C, P>(
     pushes: &[Push],
 ) -> Result<Run>
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU>,
-    P: Dynamics<NX, NU>,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>>,
+    P: Dynamics<Const<NX>, Const<NU>>,
 {
     if steps > MAX_RUN_STEPS {
         return Err(Error::invalid(

@@ -19,6 +19,7 @@ use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::cycle::{self, CycleOptions, LimitCycle, Ring};
 use ihmpc::ddp::{ControlLimits, DdpOptions};
 use ihmpc::error::{Error, Result};
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::{self, FitReport, ValueFitOptions, ValueModel};
 use indicatif::ProgressBar;
@@ -457,7 +458,7 @@ pub fn closed_loop_radius(model: &Point2d, value: &ValueModel<2, 1>) -> f64 {
 }
 
 /// Summarise any closed trajectory against the MDP's cycle.
-pub fn cycle_summary<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+pub fn cycle_summary<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     h: f64,
     cycle: &CycleStage,

@@ -29,6 +29,7 @@ pub use grid::{Grid2, Stencil};
 use faer::linalg::solvers::Solve;
 use faer::sparse::{SparseColMat, Triplet};
 use ihmpc::error::{Error, Result};
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, Matrix, RunningCost, TerminalCost, Vector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -214,7 +215,7 @@ fn minimise_1d(q: impl Fn(f64) -> f64, lo: f64, hi: f64, levels: usize, tol: f64
 
 /// `l(x, u) + sum_k w_k V(n_k)` with `(n_k, w_k)` the stencil of `f(x, u)`.
 #[inline]
-fn q_value<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+fn q_value<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     grid: &Grid2,
     value: &[f64],
@@ -226,7 +227,7 @@ fn q_value<M: Dynamics<2, 1> + RunningCost<2, 1>>(
 }
 
 /// Greedy step: for every node, the best control and its Q-value.
-fn greedy<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+fn greedy<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     grid: &Grid2,
     settings: &MdpSettings,
@@ -254,7 +255,7 @@ fn greedy<M: Dynamics<2, 1> + RunningCost<2, 1>>(
 
 /// Evaluate a policy exactly. With `gamma < 1`: `V = l + gamma P V`. With `gamma = 1`: the
 /// average-cost equations with `V(reference) = 0`; returns `(V, c)`.
-fn evaluate<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+fn evaluate<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     grid: &Grid2,
     policy: &[f64],
@@ -322,7 +323,7 @@ fn evaluate<M: Dynamics<2, 1> + RunningCost<2, 1>>(
 /// bilinearly interpolated policy of the one below, skipping the warm-up. `progress` is called
 /// after every iteration of every level. Fails on invalid settings, on a non-finite cost or
 /// value, or when an evaluation system is singular even with discounting.
-pub fn solve<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+pub fn solve<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     grid: Grid2,
     settings: &MdpSettings,
@@ -357,7 +358,7 @@ pub fn solve<M: Dynamics<2, 1> + RunningCost<2, 1>>(
 }
 
 /// Policy iteration on one grid, from `initial` (or `u = 0` with the discounted warm-up).
-fn solve_level<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+fn solve_level<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     grid: Grid2,
     settings: &MdpSettings,
@@ -490,7 +491,7 @@ pub struct MdpCycle {
 /// settle onto a thin band rather than a single closed curve: a tolerance of a small fraction
 /// of the grid spacing is appropriate. Fails if fewer than three crossings occur in
 /// `max_steps`.
-pub fn limit_cycle<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+pub fn limit_cycle<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     grid: &Grid2,
     policy: impl Fn(&Vector<2>) -> f64,
@@ -663,7 +664,7 @@ pub struct ValueTerminal<'a> {
     pub step: f64,
 }
 
-impl TerminalCost<2> for ValueTerminal<'_> {
+impl TerminalCost<Const<2>> for ValueTerminal<'_> {
     fn cost(&self, x: &Vector<2>) -> f64 {
         self.solution.grid.interpolate(&self.solution.value, x)
     }
@@ -687,7 +688,7 @@ impl TerminalCost<2> for ValueTerminal<'_> {
 
 /// The Q-value `l(x,u) + V(f(x,u))` with `V` interpolated on `solution`'s grid: useful to
 /// compare another policy's choice with the MDP's at one state.
-pub fn q_value_at<M: Dynamics<2, 1> + RunningCost<2, 1>>(
+pub fn q_value_at<M: Dynamics<Const<2>, Const<1>> + RunningCost<Const<2>, Const<1>>>(
     model: &M,
     solution: &MdpSolution,
     x: &Vector<2>,

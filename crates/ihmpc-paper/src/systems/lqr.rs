@@ -2,6 +2,7 @@
 //! problem is exactly the Riccati solution) and the benchmark problem of `ihmpc bench lqr`.
 
 use ihmpc::ddp::kernels::mul;
+use ihmpc::model::Const;
 use ihmpc::model::{
     Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector,
 };
@@ -108,21 +109,26 @@ fn spectral_norm<const N: usize>(m: &Matrix<N, N>) -> f64 {
     lambda.sqrt()
 }
 
-impl<const NX: usize, const NU: usize> Dynamics<NX, NU> for Lqr<NX, NU> {
+impl<const NX: usize, const NU: usize> Dynamics<Const<NX>, Const<NU>> for Lqr<NX, NU> {
     fn step(&self, x: &Vector<NX>, u: &Vector<NU>) -> Vector<NX> {
         mul(&self.a, x) + mul(&self.b, u)
     }
-    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<NX, NU> {
+    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<Const<NX>, Const<NU>> {
         Linearization {
             next: self.step(x, u),
             fx: self.a,
             fu: self.b,
         }
     }
-    fn contract_hessian(&self, _x: &Vector<NX>, _u: &Vector<NU>, _w: &Vector<NX>) -> Contraction<NX, NU> {
+    fn contract_hessian(
+        &self,
+        _x: &Vector<NX>,
+        _u: &Vector<NU>,
+        _w: &Vector<NX>,
+    ) -> Contraction<Const<NX>, Const<NU>> {
         Contraction::zeros()
     }
-    fn linearize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut Linearization<NX, NU>) {
+    fn linearize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut Linearization<Const<NX>, Const<NU>>) {
         out.next = self.step(x, u);
         out.fx = self.a;
         out.fu = self.b;
@@ -132,11 +138,11 @@ impl<const NX: usize, const NU: usize> Dynamics<NX, NU> for Lqr<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> RunningCost<NX, NU> for Lqr<NX, NU> {
+impl<const NX: usize, const NU: usize> RunningCost<Const<NX>, Const<NU>> for Lqr<NX, NU> {
     fn cost(&self, x: &Vector<NX>, u: &Vector<NU>) -> f64 {
         0.5 * x.dot(&mul(&self.q, x)) + 0.5 * u.dot(&mul(&self.r, u))
     }
-    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<NX, NU> {
+    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<Const<NX>, Const<NU>> {
         let mut out = CostQuadratic {
             l: 0.0,
             lx: Vector::zeros(),
@@ -145,10 +151,10 @@ impl<const NX: usize, const NU: usize> RunningCost<NX, NU> for Lqr<NX, NU> {
             luu: Matrix::zeros(),
             lux: Matrix::zeros(),
         };
-        self.quadratize_into(x, u, &mut out);
+        RunningCost::quadratize_into(self, x, u, &mut out);
         out
     }
-    fn quadratize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<NX, NU>) {
+    fn quadratize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<Const<NX>, Const<NU>>) {
         // The gradients give the value too: l = 1/2 (x . Q x + u . R u).
         out.lx = mul(&self.q, x);
         out.lu = mul(&self.r, u);
@@ -159,7 +165,7 @@ impl<const NX: usize, const NU: usize> RunningCost<NX, NU> for Lqr<NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> TerminalCost<NX> for Lqr<NX, NU> {
+impl<const NX: usize, const NU: usize> TerminalCost<Const<NX>> for Lqr<NX, NU> {
     fn cost(&self, x: &Vector<NX>) -> f64 {
         0.5 * x.dot(&mul(&self.qf, x))
     }

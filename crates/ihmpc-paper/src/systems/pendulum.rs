@@ -1,5 +1,6 @@
 //! A torque-limited pendulum swing-up: the small nonlinear test problem of the DDP solver.
 
+use ihmpc::model::Const;
 use ihmpc::model::{
     Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector,
 };
@@ -39,12 +40,12 @@ impl Default for Pendulum {
     }
 }
 
-impl Dynamics<2, 1> for Pendulum {
+impl Dynamics<Const<2>, Const<1>> for Pendulum {
     fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
         let w = x[1] + self.h * (u[0] - self.damping * x[1] - self.g_over_l * x[0].sin());
         Vector::<2>::new(x[0] + self.h * w, w)
     }
-    fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<2, 1> {
+    fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<Const<2>, Const<1>> {
         let h = self.h;
         let dw_dth = -h * self.g_over_l * x[0].cos();
         let dw_dw = 1.0 - h * self.damping;
@@ -54,7 +55,12 @@ impl Dynamics<2, 1> for Pendulum {
             fu: Matrix::<2, 1>::new(h * h, h),
         }
     }
-    fn contract_hessian(&self, x: &Vector<2>, _u: &Vector<1>, w: &Vector<2>) -> Contraction<2, 1> {
+    fn contract_hessian(
+        &self,
+        x: &Vector<2>,
+        _u: &Vector<1>,
+        w: &Vector<2>,
+    ) -> Contraction<Const<2>, Const<1>> {
         // Only d2/dtheta2 is non-zero: d2w+/dth2 = h (g/l) sin th, d2th+/dth2 = h^2 (g/l) sin th.
         let s = self.h * self.g_over_l * x[0].sin();
         let mut c = Contraction::zeros();
@@ -63,12 +69,12 @@ impl Dynamics<2, 1> for Pendulum {
     }
 }
 
-impl RunningCost<2, 1> for Pendulum {
+impl RunningCost<Const<2>, Const<1>> for Pendulum {
     fn cost(&self, x: &Vector<2>, u: &Vector<1>) -> f64 {
         let e = x[0] - std::f64::consts::PI;
         0.5 * self.h * (self.w_angle * e * e + self.w_velocity * x[1] * x[1] + self.w_control * u[0] * u[0])
     }
-    fn quadratize(&self, x: &Vector<2>, u: &Vector<1>) -> CostQuadratic<2, 1> {
+    fn quadratize(&self, x: &Vector<2>, u: &Vector<1>) -> CostQuadratic<Const<2>, Const<1>> {
         let h = self.h;
         let e = x[0] - std::f64::consts::PI;
         CostQuadratic {
@@ -82,7 +88,7 @@ impl RunningCost<2, 1> for Pendulum {
     }
 }
 
-impl TerminalCost<2> for Pendulum {
+impl TerminalCost<Const<2>> for Pendulum {
     fn cost(&self, x: &Vector<2>) -> f64 {
         let e = x[0] - std::f64::consts::PI;
         0.5 * self.w_terminal * (e * e + 0.1 * x[1] * x[1])

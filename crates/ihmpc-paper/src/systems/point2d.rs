@@ -27,6 +27,7 @@
 //! ground-truth MDP ([`crate::mdp`]) and of the policy maps.
 
 use ihmpc::error::{Error, Result};
+use ihmpc::model::Const;
 use ihmpc::model::{Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, Vector};
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -142,13 +143,13 @@ impl Point2d {
     }
 }
 
-impl Dynamics<2, 1> for Point2d {
+impl Dynamics<Const<2>, Const<1>> for Point2d {
     #[inline]
     fn step(&self, x: &Vector<2>, u: &Vector<1>) -> Vector<2> {
         Vector::<2>::new(x[0] + self.h * x[1], x[1] + self.h * (u[0] - self.k * x[0].sin()))
     }
 
-    fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<2, 1> {
+    fn linearize(&self, x: &Vector<2>, u: &Vector<1>) -> Linearization<Const<2>, Const<1>> {
         Linearization {
             next: self.step(x, u),
             fx: Matrix::<2, 2>::new(1.0, self.h, -self.h * self.k * x[0].cos(), 1.0),
@@ -156,7 +157,12 @@ impl Dynamics<2, 1> for Point2d {
         }
     }
 
-    fn contract_hessian(&self, x: &Vector<2>, _u: &Vector<1>, w: &Vector<2>) -> Contraction<2, 1> {
+    fn contract_hessian(
+        &self,
+        x: &Vector<2>,
+        _u: &Vector<1>,
+        w: &Vector<2>,
+    ) -> Contraction<Const<2>, Const<1>> {
         // Only d^2 f2 / dx1^2 = h k sin(x1) is non-zero.
         let mut c = Contraction::zeros();
         c.xx[(0, 0)] = w[1] * self.h * self.k * x[0].sin();
@@ -164,13 +170,13 @@ impl Dynamics<2, 1> for Point2d {
     }
 }
 
-impl RunningCost<2, 1> for Point2d {
+impl RunningCost<Const<2>, Const<1>> for Point2d {
     #[inline]
     fn cost(&self, x: &Vector<2>, u: &Vector<1>) -> f64 {
         self.h * (self.state_cost_rate(x) + 0.5 * self.r * u[0] * u[0])
     }
 
-    fn quadratize(&self, x: &Vector<2>, u: &Vector<1>) -> CostQuadratic<2, 1> {
+    fn quadratize(&self, x: &Vector<2>, u: &Vector<1>) -> CostQuadratic<Const<2>, Const<1>> {
         // l = h w s^2 + h r u^2 / 2 with s = |x|^2 - 1, grad s = 2x, hess s = 2I.
         let s = x[0] * x[0] + x[1] * x[1] - 1.0;
         let hw = self.h * self.w;

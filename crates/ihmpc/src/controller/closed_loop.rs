@@ -10,6 +10,7 @@
 use super::Ihmpc;
 use crate::ddp::SolveSummary;
 use crate::error::{Error, Result};
+use crate::model::Const;
 use crate::model::{Dynamics, RunningCost, Vector};
 use std::time::Instant;
 
@@ -24,8 +25,8 @@ pub trait Planner<const NX: usize, const NU: usize> {
 
 impl<D, C, const NX: usize, const NU: usize> Planner<NX, NU> for Ihmpc<D, C, NX, NU>
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU>,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>>,
 {
     fn plan(&mut self, x: &Vector<NX>) -> Result<SolveSummary> {
         Ihmpc::plan(self, x)
@@ -104,7 +105,7 @@ pub fn run<P, D, const NX: usize, const NU: usize>(
 ) -> Result<Record<NX, NU>>
 where
     P: Planner<NX, NU> + ?Sized,
-    D: Dynamics<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
 {
     if steps == 0 {
         return Err(Error::invalid("steps", "must be at least 1"));
@@ -172,7 +173,7 @@ mod tests {
     /// `x' = x + 0.5 u`.
     struct Half;
 
-    impl Dynamics<1, 1> for Half {
+    impl Dynamics<Const<1>, Const<1>> for Half {
         fn step(&self, x: &Vector<1>, u: &Vector<1>) -> Vector<1> {
             x + u * 0.5
         }
@@ -207,7 +208,7 @@ mod tests {
     #[test]
     fn a_diverging_plant_ends_the_run_at_the_last_good_state() {
         struct Blow;
-        impl Dynamics<1, 1> for Blow {
+        impl Dynamics<Const<1>, Const<1>> for Blow {
             fn step(&self, x: &Vector<1>, _u: &Vector<1>) -> Vector<1> {
                 x * 100.0
             }

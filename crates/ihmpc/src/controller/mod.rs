@@ -33,6 +33,7 @@ pub mod closed_loop;
 
 use crate::ddp::{Ddp, DdpOptions, SolveSummary, WarmStart};
 use crate::error::{Error, Result};
+use crate::model::Const;
 use crate::model::{Dynamics, Matrix, NoTerminalCost, RunningCost, TerminalCost, Vector};
 use crate::value::ValueModel;
 
@@ -63,7 +64,7 @@ impl<const NX: usize, const NU: usize> CycleTerminal<'_, NX, NU> {
     }
 }
 
-impl<const NX: usize, const NU: usize> TerminalCost<NX> for CycleTerminal<'_, NX, NU> {
+impl<const NX: usize, const NU: usize> TerminalCost<Const<NX>> for CycleTerminal<'_, NX, NU> {
     fn cost(&self, x: &Vector<NX>) -> f64 {
         self.model(x).0
     }
@@ -89,7 +90,7 @@ pub struct IhmpcOptions<const NU: usize> {
     pub horizon: usize,
     /// The DDP settings of one planning call; `max_iterations` and `max_seconds` are the
     /// per-step budgets (the paper: 5 iterations or 50 ms).
-    pub ddp: DdpOptions<NU>,
+    pub ddp: DdpOptions<Const<NU>>,
     /// Terminal cost.
     pub terminal: Terminal,
     /// Factor `s >= 1` on the terminal Hessians `V~xx(i)` (module docs, "Terminal curvature");
@@ -129,7 +130,7 @@ pub struct Ihmpc<D, C, const NX: usize, const NU: usize> {
     weights: Vector<NX>,
     terminal: Terminal,
     hessian_scale: f64,
-    ddp: Ddp<NX, NU>,
+    ddp: Ddp<Const<NX>, Const<NU>>,
     warm: bool,
     phase: usize,
     init: Vec<Vector<NU>>,
@@ -151,8 +152,8 @@ enum Start {
 
 impl<D, C, const NX: usize, const NU: usize> Ihmpc<D, C, NX, NU>
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU>,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>>,
 {
     /// A planner for `dynamics` and `cost` with the value model `value` (§VI).
     pub fn new(dynamics: D, cost: C, value: ValueModel<NX, NU>, options: IhmpcOptions<NU>) -> Result<Self> {
@@ -202,7 +203,7 @@ where
     }
 
     /// The DDP workspace: the current plan, its gains and value models.
-    pub fn workspace(&self) -> &Ddp<NX, NU> {
+    pub fn workspace(&self) -> &Ddp<Const<NX>, Const<NU>> {
         &self.ddp
     }
 
@@ -339,7 +340,7 @@ where
         }
     }
 
-    fn solve(&mut self, x: &Vector<NX>, warm: WarmStart<'_, NX, NU>) -> Result<SolveSummary> {
+    fn solve(&mut self, x: &Vector<NX>, warm: WarmStart<'_, Const<NX>, Const<NU>>) -> Result<SolveSummary> {
         match self.terminal {
             Terminal::Value => {
                 let t = CycleTerminal {

@@ -2,6 +2,7 @@
 //! control `u = argmin_u |W (x' - f(x, u))|^2`, optionally within box limits, by a
 //! projected Levenberg-Marquardt iteration on `f_u`.
 
+use crate::model::Const;
 use crate::model::{Dynamics, Linearization, Matrix, Vector};
 
 /// Settings of the least-squares inverse dynamics.
@@ -41,7 +42,7 @@ pub struct InverseDynamics<const NX: usize, const NU: usize> {
     /// The least-squares control.
     pub u: Vector<NU>,
     /// The model linearised at `(x, u)`: `f(x, u)`, `f_x`, `f_u`.
-    pub lin: Linearization<NX, NU>,
+    pub lin: Linearization<Const<NX>, Const<NU>>,
     /// `free[j]` is false when `u[j]` sits at a bound that the residual pushes against.
     pub free: [bool; NU],
     /// Iterations used.
@@ -125,7 +126,7 @@ pub fn solve<D, const NX: usize, const NU: usize>(
     opts: &InverseDynamicsOptions<NX, NU>,
 ) -> InverseDynamics<NX, NU>
 where
-    D: Dynamics<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
 {
     let w2 = opts.weights.component_mul(&opts.weights);
     let mut u = clamp(u0, &opts.bounds);

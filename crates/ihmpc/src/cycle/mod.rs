@@ -27,6 +27,7 @@ pub use ring::{Ring, first_return};
 pub use solver::{CycleOptimizer, PenaltyEvaluation, penalty_objective};
 
 use crate::error::{Error, Result};
+use crate::model::Const;
 use crate::model::{Dynamics, RunningCost, Vector};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -300,8 +301,8 @@ impl<const NX: usize, const NU: usize> LimitCycle<NX, NU> {
         opts: &InverseDynamicsOptions<NX, NU>,
     ) -> Result<Self>
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
+        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
     {
         ring.validate("ring")?;
         let n = ring.len();
@@ -427,8 +428,8 @@ pub fn optimize<D, C, const NX: usize, const NU: usize>(
     opts: &CycleOptions<NX, NU>,
 ) -> Result<(LimitCycle<NX, NU>, CycleReport)>
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
 {
     // The model is only read (a shared reference is itself a model); the hook never runs.
     let mut d = dynamics;
@@ -449,8 +450,8 @@ pub fn optimize_with<D, C, H, const NX: usize, const NU: usize>(
     mut hook: H,
 ) -> Result<(LimitCycle<NX, NU>, CycleReport)>
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
     H: FnMut(&StageReport, &mut D) -> bool,
 {
     let start = std::time::Instant::now();
@@ -518,8 +519,8 @@ pub fn sweep_period<D, C, const NX: usize, const NU: usize>(
     opts: &CycleOptions<NX, NU>,
 ) -> Result<Vec<PeriodPoint<NX, NU>>>
 where
-    D: Dynamics<NX, NU>,
-    C: RunningCost<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>>,
+    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
 {
     if !(time_step.is_finite() && time_step > 0.0) {
         return Err(Error::invalid(

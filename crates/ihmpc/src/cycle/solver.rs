@@ -5,6 +5,7 @@ use super::invdyn::{self, InverseDynamics};
 use super::ring::successor;
 use super::{Closure, ControlDerivative, CycleOptions, LimitCycle, Ring, StageReport, StopReason};
 use crate::error::{Error, Result};
+use crate::model::Const;
 use crate::model::{Dynamics, Matrix, RunningCost, Vector};
 use std::time::Instant;
 
@@ -51,8 +52,8 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
         opts: &CycleOptions<NX, NU>,
     ) -> Result<Self>
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
+        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
     {
         opts.validate()?;
         init.validate("init")?;
@@ -169,8 +170,8 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
     /// controls. `Err(i)` names the first point with a non-finite value.
     fn evaluate_trial<D, C>(&mut self, d: &D, c: &C) -> std::result::Result<(), usize>
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
+        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
     {
         let n = self.trial_states.len();
         for i in 0..n {
@@ -231,8 +232,8 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
     /// assembled into `self.grad` and `self.system`. Returns `false` on a non-finite value.
     fn assemble<D, C>(&mut self, d: &D, c: &C, lambda: f64) -> bool
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
+        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
     {
         let n = self.states.len();
         let w = self.opts.inverse_dynamics.weights;
@@ -345,8 +346,8 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
         deadline: Option<Instant>,
     ) -> StageReport
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
+        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
     {
         let t0 = Instant::now();
         let mut rep = StageReport {
@@ -500,8 +501,8 @@ pub fn penalty_objective<D, C, const NX: usize, const NU: usize>(
     opts: &CycleOptions<NX, NU>,
 ) -> Result<PenaltyEvaluation<NX>>
 where
-    D: Dynamics<NX, NU> + ?Sized,
-    C: RunningCost<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
 {
     if !(lambda.is_finite() && lambda > 0.0) {
         return Err(Error::invalid(

@@ -1,101 +1,174 @@
-//! Fixed-size dense kernels for the backward pass (eqs. 11-13).
+//! Dense kernels for the backward pass (eqs. 11-13), for compile-time and run-time sizes alike.
 //!
-//! The matrices are column-major `[[f64; R]; C]` arrays (nalgebra's `ArrayStorage`), so with
-//! the sizes known at compile time every loop below has constant bounds: LLVM unrolls them and
-//! keeps the accumulators in vector registers on the baseline x86-64 target (SSE2). Two shapes
-//! cover every product of the backward pass:
+//! The matrices are nalgebra's column-major contiguous storage, read as slices. With the sizes
+//! known at compile time (`Const` dimensions) every loop bound below is a constant after
+//! inlining: LLVM unrolls the loops and keeps the accumulators in vector registers on the
+//! baseline x86-64 target (SSE2); with `Dyn` dimensions the same loops run over the run-time
+//! sizes. Every kernel writes into memory its caller owns, so the backward pass allocates
+//! nothing. Two shapes cover every product of the backward pass:
 //!
 //! * `A B`, formed column by column as a sum of scaled columns of `A` (an axpy per entry of
 //!   `B`), which vectorises along the rows;
 //! * `A^T B`, whose entries are dot products of two contiguous columns; when the result is
 //!   known to be symmetric only the upper triangle is computed and mirrored.
 //!
-//! The summation order is fixed, so results are deterministic.
+//! The summation order is fixed (and the same for both kinds of sizes), so results are
+//! deterministic and a runtime-sized model gives the bits of its fixed-size twin.
 
 // Triangular loops read most clearly with explicit row and column indices.
 #![allow(clippy::needless_range_loop)]
 
-use crate::model::{Matrix, Vector};
+use crate::model::{MatrixOf, VectorOf};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
 
 /// `a . b` with two interleaved partial sums (even and odd entries, so that it vectorises).
 #[inline(always)]
-pub fn dot<const N: usize>(a: &[f64; N], b: &[f64; N]) -> f64 {
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len();
+    let b = &b[..n];
     let mut acc = [0.0, 0.0];
-    for c in 0..N / 2 {
+    for c in 0..n / 2 {
         let x = [a[2 * c] * b[2 * c], a[2 * c + 1] * b[2 * c + 1]];
         acc = [acc[0] + x[0], acc[1] + x[1]];
     }
     let mut s = acc[0] + acc[1];
-    if N % 2 == 1 {
-        s += a[N - 1] * b[N - 1];
+    if n % 2 == 1 {
+        s += a[n - 1] * b[n - 1];
     }
     s
 }
 
-/// `a^T v` for a vector `v`: the dot products of the columns of `a` with `v`.
+/// `out = a^T v` for a vector `v`: the dot products of the columns of `a` with `v`.
 #[inline(always)]
-pub fn tr_mul_vec<const K: usize, const C: usize>(a: &Matrix<K, C>, v: &Vector<K>) -> Vector<C> {
-    let mut out = Vector::<C>::zeros();
-    for (o, aj) in out.data.0[0].iter_mut().zip(&a.data.0) {
-        *o = dot(aj, &v.data.0[0]);
+pub fn tr_mul_vec_to<K: Dim, C: Dim>(out: &mut VectorOf<C>, a: &MatrixOf<K, C>, v: &VectorOf<K>)
+where
+    DefaultAllocator: Allocator<K, C> + Allocator<K> + Allocator<C>,
+{
+    let k = a.nrows();
+    let (a, v) = (a.as_slice(), v.as_slice());
+    for (j, o) in out.as_mut_slice().iter_mut().enumerate() {
+        *o = dot(&a[j * k..(j + 1) * k], v);
     }
-    out
 }
 
-/// `a b`, column by column as sums of scaled columns of `a`.
+/// Rows `i0..i0 + W` of column `j` of `beta c + a b` (`a` has `r` rows, `bj` is column `j` of
+/// `b`), accumulated in a local array so that the sums stay in registers.
 #[inline(always)]
-pub fn mul<const R: usize, const K: usize, const C: usize>(
-    a: &Matrix<R, K>,
-    b: &Matrix<K, C>,
-) -> Matrix<R, C> {
-    let mut out = Matrix::<R, C>::zeros();
-    for (o, bj) in out.data.0.iter_mut().zip(&b.data.0) {
-        let mut acc = [0.0; R];
-        for (ak, &bkj) in a.data.0.iter().zip(bj) {
-            for i in 0..R {
-                acc[i] += ak[i] * bkj;
-            }
+fn mul_rows<const W: usize>(
+    oj: &mut [f64],
+    cj: Option<(f64, &[f64])>,
+    a: &[f64],
+    r: usize,
+    bj: &[f64],
+    i0: usize,
+) {
+    let mut acc = [0.0; W];
+    if let Some((beta, cj)) = cj {
+        for (t, &ci) in acc.iter_mut().zip(&cj[i0..i0 + W]) {
+            *t = beta * ci;
         }
-        *o = acc;
     }
+    for (kk, &bkj) in bj.iter().enumerate() {
+        let ak = &a[kk * r + i0..kk * r + i0 + W];
+        for (t, &aik) in acc.iter_mut().zip(ak) {
+            *t += aik * bkj;
+        }
+    }
+    oj[i0..i0 + W].copy_from_slice(&acc);
+}
+
+/// `out = beta c + a b`, column by column as sums of scaled columns of `a` (`c` is not read
+/// when `beta` is `None`), rows in blocks of 8, 4, 2 and 1. Every entry is the same sum in the
+/// same order whatever the block, so compile-time and run-time sizes give the same bits.
+#[inline(always)]
+fn mul_impl<R: Dim, K: Dim, C: Dim>(
+    out: &mut MatrixOf<R, C>,
+    beta_c: Option<(f64, &MatrixOf<R, C>)>,
+    a: &MatrixOf<R, K>,
+    b: &MatrixOf<K, C>,
+) where
+    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
+{
+    let (r, k) = (a.nrows(), a.ncols());
+    if r == 0 {
+        return;
+    }
+    let (a, b) = (a.as_slice(), b.as_slice());
+    let c = beta_c.map(|(beta, c)| (beta, c.as_slice()));
+    for (j, oj) in out.as_mut_slice().chunks_exact_mut(r).enumerate() {
+        let bj = &b[j * k..(j + 1) * k];
+        let cj = c.map(|(beta, c)| (beta, &c[j * r..(j + 1) * r]));
+        let mut i0 = 0;
+        while i0 + 8 <= r {
+            mul_rows::<8>(oj, cj, a, r, bj, i0);
+            i0 += 8;
+        }
+        if i0 + 4 <= r {
+            mul_rows::<4>(oj, cj, a, r, bj, i0);
+            i0 += 4;
+        }
+        if i0 + 2 <= r {
+            mul_rows::<2>(oj, cj, a, r, bj, i0);
+            i0 += 2;
+        }
+        if i0 < r {
+            mul_rows::<1>(oj, cj, a, r, bj, i0);
+        }
+    }
+}
+
+/// `out = a b`.
+#[inline(always)]
+pub fn mul_to<R: Dim, K: Dim, C: Dim>(out: &mut MatrixOf<R, C>, a: &MatrixOf<R, K>, b: &MatrixOf<K, C>)
+where
+    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
+{
+    mul_impl(out, None, a, b);
+}
+
+/// `a b` in a new matrix (for compile-time sizes a stack value).
+#[inline(always)]
+pub fn mul<R: Dim, K: Dim, C: Dim>(a: &MatrixOf<R, K>, b: &MatrixOf<K, C>) -> MatrixOf<R, C>
+where
+    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
+{
+    let mut out = MatrixOf::<R, C>::zeros_generic(a.shape_generic().0, b.shape_generic().1);
+    mul_impl(&mut out, None, a, b);
     out
 }
 
-/// `beta c + a b`, as [`mul`] with the accumulators started at `beta c`.
+/// `out = beta c + a b`, as [`mul_to`] with the accumulators started at `beta c`.
 #[inline(always)]
-pub fn mul_add<const R: usize, const K: usize, const C: usize>(
+pub fn mul_add_to<R: Dim, K: Dim, C: Dim>(
+    out: &mut MatrixOf<R, C>,
     beta: f64,
-    c: &Matrix<R, C>,
-    a: &Matrix<R, K>,
-    b: &Matrix<K, C>,
-) -> Matrix<R, C> {
-    let mut out = Matrix::<R, C>::zeros();
-    for ((o, cj), bj) in out.data.0.iter_mut().zip(&c.data.0).zip(&b.data.0) {
-        let mut acc = [0.0; R];
-        for i in 0..R {
-            acc[i] = beta * cj[i];
-        }
-        for (ak, &bkj) in a.data.0.iter().zip(bj) {
-            for i in 0..R {
-                acc[i] += ak[i] * bkj;
-            }
-        }
-        *o = acc;
-    }
-    out
+    c: &MatrixOf<R, C>,
+    a: &MatrixOf<R, K>,
+    b: &MatrixOf<K, C>,
+) where
+    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
+{
+    mul_impl(out, Some((beta, c)), a, b);
 }
 
 /// `out = c + a^T b`, every entry a dot product of a column of `a` with a column of `b`.
 #[inline(always)]
-pub fn tr_mul_add_to<const K: usize, const R: usize, const C: usize>(
-    out: &mut Matrix<R, C>,
-    c: &Matrix<R, C>,
-    a: &Matrix<K, R>,
-    b: &Matrix<K, C>,
-) {
-    for ((oj, cj), bj) in out.data.0.iter_mut().zip(&c.data.0).zip(&b.data.0) {
-        for ((o, &cij), ai) in oj.iter_mut().zip(cj).zip(&a.data.0) {
-            *o = cij + dot(ai, bj);
+pub fn tr_mul_add_to<K: Dim, R: Dim, C: Dim>(
+    out: &mut MatrixOf<R, C>,
+    c: &MatrixOf<R, C>,
+    a: &MatrixOf<K, R>,
+    b: &MatrixOf<K, C>,
+) where
+    DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>,
+{
+    let (k, r) = (a.nrows(), a.ncols());
+    let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
+    let o = out.as_mut_slice();
+    for j in 0..o.len().checked_div(r).unwrap_or(0) {
+        let bj = &b[j * k..(j + 1) * k];
+        for i in 0..r {
+            o[j * r + i] = c[j * r + i] + dot(&a[i * k..(i + 1) * k], bj);
         }
     }
 }
@@ -104,18 +177,22 @@ pub fn tr_mul_add_to<const K: usize, const R: usize, const C: usize>(
 /// (`a^T S a` with `b = S a`, `S` symmetric): only the upper triangle is formed and mirrored,
 /// so `out` is exactly symmetric.
 #[inline(always)]
-pub fn sym_tr_mul_add_to<const K: usize, const N: usize>(
-    out: &mut Matrix<N, N>,
-    c: &Matrix<N, N>,
-    a: &Matrix<K, N>,
-    b: &Matrix<K, N>,
-) {
-    let (a, b, c) = (&a.data.0, &b.data.0, &c.data.0);
-    for j in 0..N {
+pub fn sym_tr_mul_add_to<K: Dim, N: Dim>(
+    out: &mut MatrixOf<N, N>,
+    c: &MatrixOf<N, N>,
+    a: &MatrixOf<K, N>,
+    b: &MatrixOf<K, N>,
+) where
+    DefaultAllocator: Allocator<K, N> + Allocator<N, N>,
+{
+    let (k, n) = (a.nrows(), a.ncols());
+    let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
+    let o = out.as_mut_slice();
+    for j in 0..n {
         for i in 0..=j {
-            let v = 0.5 * (c[j][i] + c[i][j]) + dot(&a[i], &b[j]);
-            out.data.0[j][i] = v;
-            out.data.0[i][j] = v;
+            let v = 0.5 * (c[i * n + j] + c[j * n + i]) + dot(&a[i * k..(i + 1) * k], &b[j * k..(j + 1) * k]);
+            o[j * n + i] = v;
+            o[i * n + j] = v;
         }
     }
 }
@@ -123,93 +200,121 @@ pub fn sym_tr_mul_add_to<const K: usize, const N: usize>(
 /// `out = (c + c^T) / 2 + p` for a `p` that is symmetric in exact arithmetic: the upper
 /// triangle of `p` is used and mirrored, so `out` is exactly symmetric.
 #[inline(always)]
-pub fn sym_add_upper_to<const N: usize>(out: &mut Matrix<N, N>, c: &Matrix<N, N>, p: &Matrix<N, N>) {
-    let (c, p) = (&c.data.0, &p.data.0);
-    for j in 0..N {
+pub fn sym_add_upper_to<N: Dim>(out: &mut MatrixOf<N, N>, c: &MatrixOf<N, N>, p: &MatrixOf<N, N>)
+where
+    DefaultAllocator: Allocator<N, N>,
+{
+    let n = c.nrows();
+    let (c, p) = (c.as_slice(), p.as_slice());
+    let o = out.as_mut_slice();
+    for j in 0..n {
         for i in 0..=j {
-            let v = 0.5 * (c[j][i] + c[i][j]) + p[j][i];
-            out.data.0[j][i] = v;
-            out.data.0[i][j] = v;
+            let v = 0.5 * (c[i * n + j] + c[j * n + i]) + p[j * n + i];
+            o[j * n + i] = v;
+            o[i * n + j] = v;
         }
     }
 }
 
-/// `m^T`.
+/// `out = m^T`.
 #[inline(always)]
-pub fn transpose<const R: usize, const C: usize>(m: &Matrix<R, C>) -> Matrix<C, R> {
-    let mut out = Matrix::<C, R>::zeros();
-    for (j, mj) in m.data.0.iter().enumerate() {
-        for (i, &v) in mj.iter().enumerate() {
-            out.data.0[i][j] = v;
+pub fn transpose_to<R: Dim, C: Dim>(out: &mut MatrixOf<C, R>, m: &MatrixOf<R, C>)
+where
+    DefaultAllocator: Allocator<R, C> + Allocator<C, R>,
+{
+    let (r, c) = (m.nrows(), m.ncols());
+    let m = m.as_slice();
+    let o = out.as_mut_slice();
+    for j in 0..c {
+        for i in 0..r {
+            o[i * c + j] = m[j * r + i];
         }
     }
-    out
 }
 
 /// `out = m + m^T` (exactly symmetric).
 #[inline(always)]
-pub fn sym_sum_to<const N: usize>(out: &mut Matrix<N, N>, m: &Matrix<N, N>) {
-    let m = &m.data.0;
-    for j in 0..N {
+pub fn sym_sum_to<N: Dim>(out: &mut MatrixOf<N, N>, m: &MatrixOf<N, N>)
+where
+    DefaultAllocator: Allocator<N, N>,
+{
+    let n = m.nrows();
+    let m = m.as_slice();
+    let o = out.as_mut_slice();
+    for j in 0..n {
         for i in 0..=j {
-            let v = m[j][i] + m[i][j];
-            out.data.0[j][i] = v;
-            out.data.0[i][j] = v;
+            let v = m[j * n + i] + m[i * n + j];
+            o[j * n + i] = v;
+            o[i * n + j] = v;
         }
     }
 }
 
-/// The inverse of a symmetric positive-definite matrix through its Cholesky factor
+/// `out = a^-1` for a symmetric positive-definite `a`, through its Cholesky factor
 /// `a = L L^T` (only the lower triangle of `a` is read): `a^-1 = L^-T L^-1`, exactly symmetric.
-/// `None` when a pivot is not positive (or NaN), i.e. `a` is not positive definite.
-pub fn spd_inverse<const N: usize>(a: &Matrix<N, N>) -> Option<Matrix<N, N>> {
-    let a = &a.data.0;
-    // L, column-major: l[j][i] = L(i, j) for i >= j.
-    let mut l = [[0.0; N]; N];
-    for j in 0..N {
-        let mut d = a[j][j];
+/// `l` and `w` are scratch of `a`'s size. `false` when a pivot is not positive (or NaN), i.e.
+/// `a` is not positive definite (then `out` is unspecified).
+pub fn spd_inverse_to<N: Dim>(
+    out: &mut MatrixOf<N, N>,
+    a: &MatrixOf<N, N>,
+    l: &mut MatrixOf<N, N>,
+    w: &mut MatrixOf<N, N>,
+) -> bool
+where
+    DefaultAllocator: Allocator<N, N>,
+{
+    let n = a.nrows();
+    let a = a.as_slice();
+    // L, column-major: l[j * n + i] = L(i, j) for i >= j.
+    let l = l.as_mut_slice();
+    l.fill(0.0);
+    for j in 0..n {
+        let mut d = a[j * n + j];
         for k in 0..j {
-            d -= l[k][j] * l[k][j];
+            d -= l[k * n + j] * l[k * n + j];
         }
         if d.is_nan() || d <= 0.0 {
-            return None;
+            return false;
         }
         let d = d.sqrt();
-        l[j][j] = d;
-        for i in j + 1..N {
-            let mut s = a[j][i];
+        l[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = a[j * n + i];
             for k in 0..j {
-                s -= l[k][i] * l[k][j];
+                s -= l[k * n + i] * l[k * n + j];
             }
-            l[j][i] = s / d;
+            l[j * n + i] = s / d;
         }
     }
     // W = L^-1 (lower triangular), column c by forward substitution of L w = e_c.
-    let mut w = [[0.0; N]; N];
-    for c in 0..N {
-        for i in c..N {
+    let w = w.as_mut_slice();
+    w.fill(0.0);
+    for c in 0..n {
+        for i in c..n {
             let mut s = if i == c { 1.0 } else { 0.0 };
             for k in c..i {
-                s -= l[k][i] * w[c][k];
+                s -= l[k * n + i] * w[c * n + k];
             }
-            w[c][i] = s / l[i][i];
+            w[c * n + i] = s / l[i * n + i];
         }
     }
     // a^-1 = W^T W: entry (i, j) is the dot product of columns i and j of W.
-    let mut out = Matrix::<N, N>::zeros();
-    for j in 0..N {
+    let o = out.as_mut_slice();
+    for j in 0..n {
         for i in 0..=j {
-            let v = dot(&w[i], &w[j]);
-            out.data.0[j][i] = v;
-            out.data.0[i][j] = v;
+            let v = dot(&w[i * n..(i + 1) * n], &w[j * n..(j + 1) * n]);
+            o[j * n + i] = v;
+            o[i * n + j] = v;
         }
     }
-    Some(out)
+    true
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{Matrix, Vector};
+    use nalgebra::{DMatrix, Dyn};
     use rand::SeedableRng;
     use rand_distr::{Distribution, StandardNormal};
 
@@ -221,20 +326,45 @@ mod tests {
         (a - b).amax() <= 1e-13 * (1.0 + b.amax())
     }
 
+    fn dynamic<const R: usize, const C: usize>(m: &Matrix<R, C>) -> DMatrix<f64> {
+        DMatrix::from_column_slice(R, C, m.as_slice())
+    }
+
     fn check_sizes<const R: usize, const K: usize, const C: usize>(seed: u64) {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let a = random::<R, K>(&mut rng);
         let b = random::<K, C>(&mut rng);
         let c = random::<R, C>(&mut rng);
         assert!(close(&mul(&a, &b), &(a * b)));
-        assert!(close(&mul_add(0.5, &c, &a, &b), &(c * 0.5 + a * b)));
-        let at = random::<K, R>(&mut rng);
         let mut out = Matrix::<R, C>::zeros();
+        mul_add_to(&mut out, 0.5, &c, &a, &b);
+        assert!(close(&out, &(c * 0.5 + a * b)));
+        // The runtime-sized kernels give the same bits.
+        let mut dout = DMatrix::zeros(R, C);
+        mul_add_to(&mut dout, 0.5, &dynamic(&c), &dynamic(&a), &dynamic(&b));
+        assert_eq!(dout.as_slice(), out.as_slice());
+        let at = random::<K, R>(&mut rng);
         tr_mul_add_to(&mut out, &c, &at, &b);
         assert!(close(&out, &(c + at.tr_mul(&b))));
-        assert_eq!(transpose(&a), a.transpose());
+        tr_mul_add_to(&mut dout, &dynamic(&c), &dynamic(&at), &dynamic(&b));
+        assert_eq!(dout.as_slice(), out.as_slice());
+        let mut t = Matrix::<K, R>::zeros();
+        transpose_to(&mut t, &a);
+        assert_eq!(t, a.transpose());
+        let mut dt = DMatrix::zeros(K, R);
+        transpose_to(&mut dt, &dynamic(&a));
+        assert_eq!(dt.as_slice(), t.as_slice());
         let v = random::<K, 1>(&mut rng);
-        assert!(close(&tr_mul_vec(&at, &v), &at.tr_mul(&v)));
+        let mut atv = Vector::<R>::zeros();
+        tr_mul_vec_to(&mut atv, &at, &v);
+        assert!(close(&atv, &at.tr_mul(&v)));
+        let mut datv = nalgebra::DVector::zeros(R);
+        tr_mul_vec_to::<Dyn, Dyn>(
+            &mut datv,
+            &dynamic(&at),
+            &nalgebra::DVector::from_column_slice(v.as_slice()),
+        );
+        assert_eq!(datv.as_slice(), atv.as_slice());
         // Symmetric products a^T S a.
         let s = random::<K, K>(&mut rng);
         let s = s + s.transpose();
@@ -247,6 +377,9 @@ mod tests {
             &((cs + cs.transpose()) * 0.5 + at.transpose() * s * at)
         ));
         assert_eq!(sym, sym.transpose());
+        let mut dsym = DMatrix::zeros(R, R);
+        sym_tr_mul_add_to(&mut dsym, &dynamic(&cs), &dynamic(&at), &dynamic(&sa));
+        assert_eq!(dsym.as_slice(), sym.as_slice());
         let mut su = Matrix::<R, R>::zeros();
         sym_add_upper_to(&mut su, &cs, &(at.transpose() * sa));
         assert!(close(&su, &sym));
@@ -257,7 +390,7 @@ mod tests {
     }
 
     #[test]
-    fn kernels_agree_with_nalgebra() {
+    fn kernels_agree_with_nalgebra_and_across_kinds_of_sizes() {
         check_sizes::<12, 12, 12>(1);
         check_sizes::<12, 12, 3>(2);
         check_sizes::<3, 12, 12>(3);
@@ -267,21 +400,29 @@ mod tests {
         check_sizes::<2, 9, 6>(7);
     }
 
+    fn inverse<const N: usize>(a: &Matrix<N, N>) -> Option<Matrix<N, N>> {
+        let (mut out, mut l, mut w) = (Matrix::zeros(), Matrix::zeros(), Matrix::zeros());
+        spd_inverse_to(&mut out, a, &mut l, &mut w).then_some(out)
+    }
+
     #[test]
     fn spd_inverse_inverts_and_rejects_indefinite_matrices() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(9);
         for _ in 0..20 {
             let m = random::<4, 4>(&mut rng);
             let a = m * m.transpose() + Matrix::<4, 4>::identity() * 0.1;
-            let inv = spd_inverse(&a).expect("positive definite");
+            let inv = inverse(&a).expect("positive definite");
             assert!((inv * a - Matrix::<4, 4>::identity()).amax() < 1e-9 * (1.0 + inv.amax()));
             assert_eq!(inv, inv.transpose());
             assert!(close(&inv, &a.cholesky().unwrap().inverse()));
+            let (mut d, mut l, mut w) = (DMatrix::zeros(4, 4), DMatrix::zeros(4, 4), DMatrix::zeros(4, 4));
+            assert!(spd_inverse_to(&mut d, &dynamic(&a), &mut l, &mut w));
+            assert_eq!(d.as_slice(), inv.as_slice());
         }
         let indefinite = Matrix::<2, 2>::new(1.0, 2.0, 2.0, 1.0);
-        assert!(spd_inverse(&indefinite).is_none());
-        assert!(spd_inverse(&Matrix::<2, 2>::new(f64::NAN, 0.0, 0.0, 1.0)).is_none());
-        assert!(spd_inverse(&Matrix::<1, 1>::new(0.0)).is_none());
+        assert!(inverse(&indefinite).is_none());
+        assert!(inverse(&Matrix::<2, 2>::new(f64::NAN, 0.0, 0.0, 1.0)).is_none());
+        assert!(inverse(&Matrix::<1, 1>::new(0.0)).is_none());
     }
 
     #[test]
@@ -292,7 +433,7 @@ mod tests {
             let b = random::<13, 1>(&mut rng);
             let plain: f64 = a.iter().zip(b.iter()).map(|(x, y)| x * y).sum();
             let scale: f64 = a.iter().zip(b.iter()).map(|(x, y)| (x * y).abs()).sum();
-            assert!((dot(&a.data.0[0], &b.data.0[0]) - plain).abs() <= 1e-14 * scale);
+            assert!((dot(a.as_slice(), b.as_slice()) - plain).abs() <= 1e-14 * scale);
         }
     }
 }

@@ -21,24 +21,42 @@ pub mod kernels;
 
 use crate::error::{Error, Result};
 use crate::model::{
-    Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector,
-    all_finite,
+    Alloc, Contraction, CostQuadratic, Dynamics, Linearization, MatrixOf, RunningCost, TerminalCost,
+    VectorOf, all_finite, zeros, zeros_mat,
 };
+use nalgebra::allocator::Allocator;
+use nalgebra::{Const, DefaultAllocator, Dim, DimName};
 use std::time::Instant;
 
 /// Box limits on the controls, `lower <= u <= upper`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ControlLimits<const NU: usize> {
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControlLimits<U: Dim>
+where
+    DefaultAllocator: Allocator<U>,
+{
     /// Lower bounds.
-    pub lower: Vector<NU>,
+    pub lower: VectorOf<U>,
     /// Upper bounds.
-    pub upper: Vector<NU>,
+    pub upper: VectorOf<U>,
 }
 
-impl<const NU: usize> ControlLimits<NU> {
-    /// Limits after checking `lower <= upper` and that no bound is NaN.
-    pub fn new(lower: Vector<NU>, upper: Vector<NU>) -> Result<Self> {
-        for i in 0..NU {
+impl<const NU: usize> Copy for ControlLimits<Const<NU>> {}
+
+impl<U: Dim> ControlLimits<U>
+where
+    DefaultAllocator: Allocator<U>,
+{
+    /// Limits after checking `lower <= upper`, that both have the same size and that no bound
+    /// is NaN.
+    pub fn new(lower: VectorOf<U>, upper: VectorOf<U>) -> Result<Self> {
+        if lower.len() != upper.len() {
+            return Err(Error::Dimension {
+                field: "control_limits upper".into(),
+                expected: lower.len(),
+                got: upper.len(),
+            });
+        }
+        for i in 0..lower.len() {
             if lower[i].is_nan() || upper[i].is_nan() {
                 return Err(Error::invalid("control_limits", format!("bound {i} is NaN")));
             }
@@ -56,14 +74,24 @@ impl<const NU: usize> ControlLimits<NU> {
     }
 
     /// `u` clamped into the box.
-    pub fn clamp(&self, u: &Vector<NU>) -> Vector<NU> {
+    pub fn clamp(&self, u: &VectorOf<U>) -> VectorOf<U> {
         u.zip_zip_map(&self.lower, &self.upper, |x, lo, hi| x.max(lo).min(hi))
+    }
+
+    /// `u` clamped into the box in place (the same numbers as [`ControlLimits::clamp`]).
+    pub fn clamp_mut(&self, u: &mut VectorOf<U>) {
+        for ((x, lo), hi) in u.iter_mut().zip(self.lower.iter()).zip(self.upper.iter()) {
+            *x = x.max(*lo).min(*hi);
+        }
     }
 }
 
 /// Solver settings. The defaults follow common practice (Tassa's iLQG, Crocoddyl).
 #[derive(Clone, Debug, PartialEq)]
-pub struct DdpOptions<const NU: usize> {
+pub struct DdpOptions<U: Dim>
+where
+    DefaultAllocator: Allocator<U>,
+{
     /// Full second-order DDP (the tensor terms of eqs. 11c-e) when `true`; iLQR / Gauss-Newton
     /// when `false`.
     pub second_order: bool,
@@ -87,10 +115,13 @@ pub struct DdpOptions<const NU: usize> {
     /// A step is accepted when `actual / expected` reduction exceeds this.
     pub accept_ratio: f64,
     /// Optional box limits on the controls (projected-Newton box QP in the backward pass).
-    pub limits: Option<ControlLimits<NU>>,
+    pub limits: Option<ControlLimits<U>>,
 }
 
-impl<const NU: usize> Default for DdpOptions<NU> {
+impl<U: Dim> Default for DdpOptions<U>
+where
+    DefaultAllocator: Allocator<U>,
+{
     fn default() -> Self {
         DdpOptions {
             second_order: true,
@@ -108,7 +139,10 @@ impl<const NU: usize> Default for DdpOptions<NU> {
     }
 }
 
-impl<const NU: usize> DdpOptions<NU> {
+impl<U: Dim> DdpOptions<U>
+where
+    DefaultAllocator: Allocator<U>,
+{
     /// Check every setting; the error names the field.
     pub fn validate(&self) -> Result<()> {
         let positive = |name: &str, v: f64| {
@@ -152,45 +186,120 @@ impl<const NU: usize> DdpOptions<NU> {
 }
 
 /// One stage of the backward pass: the solution of eq. (12) and the value model of eq. (13).
-#[derive(Clone, Copy, Debug)]
-pub struct BackwardStep<const NX: usize, const NU: usize> {
+#[derive(Clone, Debug)]
+pub struct BackwardStep<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Open-loop term `k = -Q_uu^-1 Q_u`.
-    pub k: Vector<NU>,
+    pub k: VectorOf<U>,
     /// Feedback gain `K = -Q_uu^-1 Q_ux`.
-    pub gain: Matrix<NU, NX>,
+    pub gain: MatrixOf<U, X>,
     /// `V_x(i)`.
-    pub vx: Vector<NX>,
+    pub vx: VectorOf<X>,
     /// `V_xx(i)` (symmetric).
-    pub vxx: Matrix<NX, NX>,
+    pub vxx: MatrixOf<X, X>,
     /// Expected-reduction terms: the change of the value for a step `alpha k` is
     /// `alpha dv[0] + alpha^2 dv[1]` (eq. 13a for `alpha = 1`).
     pub dv: [f64; 2],
 }
 
 /// The Q-function coefficients of eq. (11).
-#[derive(Clone, Copy, Debug)]
-pub struct QCoefficients<const NX: usize, const NU: usize> {
+#[derive(Clone, Debug)]
+pub struct QCoefficients<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// `Q_x` (11a).
-    pub qx: Vector<NX>,
+    pub qx: VectorOf<X>,
     /// `Q_u` (11b).
-    pub qu: Vector<NU>,
+    pub qu: VectorOf<U>,
     /// `Q_xx` (11c).
-    pub qxx: Matrix<NX, NX>,
+    pub qxx: MatrixOf<X, X>,
     /// `Q_uu` (11d).
-    pub quu: Matrix<NU, NU>,
+    pub quu: MatrixOf<U, U>,
     /// `Q_ux` (11e).
-    pub qux: Matrix<NU, NX>,
+    pub qux: MatrixOf<U, X>,
 }
 
-impl<const NX: usize, const NU: usize> QCoefficients<NX, NU> {
-    /// All-zero coefficients (a workspace to be filled by [`q_coefficients_into`]).
-    pub fn zeros() -> Self {
+impl<X: Dim, U: Dim> QCoefficients<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    /// All-zero coefficients of the given sizes (a workspace to be filled by
+    /// [`q_coefficients_into`]).
+    pub fn zeros_of(x: X, u: U) -> Self {
         QCoefficients {
-            qx: Vector::zeros(),
-            qu: Vector::zeros(),
-            qxx: Matrix::zeros(),
-            quu: Matrix::zeros(),
-            qux: Matrix::zeros(),
+            qx: zeros(x),
+            qu: zeros(u),
+            qxx: zeros_mat(x, x),
+            quu: zeros_mat(u, u),
+            qux: zeros_mat(u, x),
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> QCoefficients<Const<NX>, Const<NU>> {
+    /// All-zero coefficients (compile-time sizes).
+    pub fn zeros() -> Self {
+        Self::zeros_of(Const, Const)
+    }
+}
+
+/// The intermediate products of one backward step (eqs. 11-13), sized once so that the
+/// backward pass allocates nothing.
+#[derive(Clone, Debug)]
+pub struct BackwardScratch<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    vxx_fx: MatrixOf<X, X>,
+    vxx_fu: MatrixOf<X, U>,
+    fx_t: MatrixOf<X, X>,
+    fxt_vxx_fx: MatrixOf<X, X>,
+    lxx: MatrixOf<X, X>,
+    luu: MatrixOf<U, U>,
+    lux: MatrixOf<U, X>,
+    quu_reg: MatrixOf<U, U>,
+    neg_inv: MatrixOf<U, U>,
+    chol: MatrixOf<U, U>,
+    chol_inv: MatrixOf<U, U>,
+    half_quu: MatrixOf<U, U>,
+    quu_k: VectorOf<U>,
+    quu_k_qu: VectorOf<U>,
+    gain_term: VectorOf<X>,
+    k_term: VectorOf<X>,
+    n: MatrixOf<U, X>,
+    gain_t: MatrixOf<X, U>,
+    m: MatrixOf<X, X>,
+}
+
+impl<X: Dim, U: Dim> BackwardScratch<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    /// Scratch for state dimension `x` and control dimension `u`.
+    pub fn new(x: X, u: U) -> Self {
+        BackwardScratch {
+            vxx_fx: zeros_mat(x, x),
+            vxx_fu: zeros_mat(x, u),
+            fx_t: zeros_mat(x, x),
+            fxt_vxx_fx: zeros_mat(x, x),
+            lxx: zeros_mat(x, x),
+            luu: zeros_mat(u, u),
+            lux: zeros_mat(u, x),
+            quu_reg: zeros_mat(u, u),
+            neg_inv: zeros_mat(u, u),
+            chol: zeros_mat(u, u),
+            chol_inv: zeros_mat(u, u),
+            half_quu: zeros_mat(u, u),
+            quu_k: zeros(u),
+            quu_k_qu: zeros(u),
+            gain_term: zeros(x),
+            k_term: zeros(x),
+            n: zeros_mat(u, x),
+            gain_t: zeros_mat(x, u),
+            m: zeros_mat(x, x),
         }
     }
 }
@@ -198,15 +307,20 @@ impl<const NX: usize, const NU: usize> QCoefficients<NX, NU> {
 /// The coefficients of eq. (11) from the models of the dynamics (`lin`) and cost (`cost`) at
 /// `(x(i), u(i))`, the successor's value model `(vx_next, vxx_next)`, and, for full DDP, the
 /// tensor terms `V_x' . f_(xx,uu,ux)` (`tensor`). See [`q_coefficients_into`].
-pub fn q_coefficients<const NX: usize, const NU: usize>(
-    lin: &Linearization<NX, NU>,
-    cost: &CostQuadratic<NX, NU>,
-    vx_next: &Vector<NX>,
-    vxx_next: &Matrix<NX, NX>,
-    tensor: Option<&Contraction<NX, NU>>,
-) -> QCoefficients<NX, NU> {
-    let mut q = QCoefficients::zeros();
-    q_coefficients_into(&mut q, lin, cost, vx_next, vxx_next, tensor);
+pub fn q_coefficients<X: Dim, U: Dim>(
+    lin: &Linearization<X, U>,
+    cost: &CostQuadratic<X, U>,
+    vx_next: &VectorOf<X>,
+    vxx_next: &MatrixOf<X, X>,
+    tensor: Option<&Contraction<X, U>>,
+) -> QCoefficients<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    let (x, u) = lin.fu.shape_generic();
+    let mut q = QCoefficients::zeros_of(x, u);
+    let mut scratch = BackwardScratch::new(x, u);
+    q_coefficients_into(&mut q, &mut scratch, lin, cost, vx_next, vxx_next, tensor);
     q
 }
 
@@ -222,34 +336,46 @@ pub fn q_coefficients<const NX: usize, const NU: usize>(
 /// `vxx_next` is taken to be symmetric (it is a value Hessian). `Q_xx` and `Q_uu` are then
 /// symmetric, so only their upper triangles are computed (with the symmetric parts of `l_xx`,
 /// `l_uu` and of the tensor terms) and mirrored: the results are exactly symmetric.
-pub fn q_coefficients_into<const NX: usize, const NU: usize>(
-    q: &mut QCoefficients<NX, NU>,
-    lin: &Linearization<NX, NU>,
-    cost: &CostQuadratic<NX, NU>,
-    vx_next: &Vector<NX>,
-    vxx_next: &Matrix<NX, NX>,
-    tensor: Option<&Contraction<NX, NU>>,
-) {
+pub fn q_coefficients_into<X: Dim, U: Dim>(
+    q: &mut QCoefficients<X, U>,
+    s: &mut BackwardScratch<X, U>,
+    lin: &Linearization<X, U>,
+    cost: &CostQuadratic<X, U>,
+    vx_next: &VectorOf<X>,
+    vxx_next: &MatrixOf<X, X>,
+    tensor: Option<&Contraction<X, U>>,
+) where
+    DefaultAllocator: Alloc<X, U>,
+{
     // (11a), (11b)
-    q.qx = cost.lx + kernels::tr_mul_vec(&lin.fx, vx_next);
-    q.qu = cost.lu + kernels::tr_mul_vec(&lin.fu, vx_next);
+    kernels::tr_mul_vec_to(&mut q.qx, &lin.fx, vx_next);
+    q.qx += &cost.lx;
+    kernels::tr_mul_vec_to(&mut q.qu, &lin.fu, vx_next);
+    q.qu += &cost.lu;
     // V_xx' f_x and V_xx' f_u, shared by (11c-e).
-    let vxx_fx = kernels::mul(vxx_next, &lin.fx);
-    let vxx_fu = kernels::mul(vxx_next, &lin.fu);
-    let mut second_order = |lxx: &Matrix<NX, NX>, luu: &Matrix<NU, NU>, lux: &Matrix<NU, NX>| {
-        // (11c) Q_xx = l_xx + f_x^T (V_xx' f_x): the full product vectorises along the rows
-        // (a triangle of dot products does not), then only its upper triangle is used.
-        let fxt_vxx_fx = kernels::mul(&kernels::transpose(&lin.fx), &vxx_fx);
-        kernels::sym_add_upper_to(&mut q.qxx, lxx, &fxt_vxx_fx);
-        // (11d) Q_uu = l_uu + f_u^T (V_xx' f_u)
-        kernels::sym_tr_mul_add_to(&mut q.quu, luu, &lin.fu, &vxx_fu);
-        // (11e) Q_ux = l_ux + (V_xx' f_u)^T f_x
-        kernels::tr_mul_add_to(&mut q.qux, lux, &vxx_fu, &lin.fx);
+    kernels::mul_to(&mut s.vxx_fx, vxx_next, &lin.fx);
+    kernels::mul_to(&mut s.vxx_fu, vxx_next, &lin.fu);
+    let (lxx, luu, lux) = match tensor {
+        None => (&cost.lxx, &cost.luu, &cost.lux),
+        Some(t) => {
+            s.lxx.copy_from(&cost.lxx);
+            s.lxx += &t.xx;
+            s.luu.copy_from(&cost.luu);
+            s.luu += &t.uu;
+            s.lux.copy_from(&cost.lux);
+            s.lux += &t.ux;
+            (&s.lxx, &s.luu, &s.lux)
+        }
     };
-    match tensor {
-        None => second_order(&cost.lxx, &cost.luu, &cost.lux),
-        Some(t) => second_order(&(cost.lxx + t.xx), &(cost.luu + t.uu), &(cost.lux + t.ux)),
-    }
+    // (11c) Q_xx = l_xx + f_x^T (V_xx' f_x): the full product vectorises along the rows
+    // (a triangle of dot products does not), then only its upper triangle is used.
+    kernels::transpose_to(&mut s.fx_t, &lin.fx);
+    kernels::mul_to(&mut s.fxt_vxx_fx, &s.fx_t, &s.vxx_fx);
+    kernels::sym_add_upper_to(&mut q.qxx, lxx, &s.fxt_vxx_fx);
+    // (11d) Q_uu = l_uu + f_u^T (V_xx' f_u)
+    kernels::sym_tr_mul_add_to(&mut q.quu, luu, &lin.fu, &s.vxx_fu);
+    // (11e) Q_ux = l_ux + (V_xx' f_u)^T f_x
+    kernels::tr_mul_add_to(&mut q.qux, lux, &s.vxx_fu, &lin.fx);
 }
 
 /// The backward step `B` of eq. (4): from the coefficients of eq. (11), the minimiser of
@@ -261,20 +387,34 @@ pub fn q_coefficients_into<const NX: usize, const NU: usize>(
 /// for `V_xx`), which equals eq. (13b-c) when `mu = 0` and the controls are free, and stays
 /// consistent with the step actually taken otherwise. Returns `None` when the regularised
 /// `Q_uu` is not positive definite. See [`backward_step_into`].
-pub fn backward_step<const NX: usize, const NU: usize>(
-    q: &QCoefficients<NX, NU>,
+pub fn backward_step<X: Dim, U: Dim>(
+    q: &QCoefficients<X, U>,
     mu: f64,
-    du_limits: Option<(&Vector<NU>, &Vector<NU>, &Vector<NU>)>,
-) -> Option<BackwardStep<NX, NU>> {
-    let mut s = BackwardStep {
-        k: Vector::zeros(),
-        gain: Matrix::zeros(),
-        vx: Vector::zeros(),
-        vxx: Matrix::zeros(),
+    du_limits: Option<(&VectorOf<U>, &VectorOf<U>, &VectorOf<U>)>,
+) -> Option<BackwardStep<X, U>>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    let (u, x) = q.qux.shape_generic();
+    let mut st = BackwardStep {
+        k: zeros(u),
+        gain: zeros_mat(u, x),
+        vx: zeros(x),
+        vxx: zeros_mat(x, x),
         dv: [0.0; 2],
     };
-    s.dv = backward_step_into(q, mu, du_limits, &mut s.k, &mut s.gain, &mut s.vx, &mut s.vxx)?;
-    Some(s)
+    let mut scratch = BackwardScratch::new(x, u);
+    st.dv = backward_step_into(
+        q,
+        &mut scratch,
+        mu,
+        du_limits,
+        &mut st.k,
+        &mut st.gain,
+        &mut st.vx,
+        &mut st.vxx,
+    )?;
+    Some(st)
 }
 
 /// [`backward_step`] written into `k`, `gain`, `vx` and `vxx`; returns the expected-reduction
@@ -284,46 +424,70 @@ pub fn backward_step<const NX: usize, const NU: usize>(
 /// `V_xx = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K` is formed as `M + M^T` with
 /// `M = Q_xx / 2 + K^T (Q_uu K / 2 + Q_ux)`, one product of rank `NU` instead of three, and
 /// the result is exactly symmetric.
-pub fn backward_step_into<const NX: usize, const NU: usize>(
-    q: &QCoefficients<NX, NU>,
+#[allow(clippy::too_many_arguments)]
+pub fn backward_step_into<X: Dim, U: Dim>(
+    q: &QCoefficients<X, U>,
+    s: &mut BackwardScratch<X, U>,
     mu: f64,
-    du_limits: Option<(&Vector<NU>, &Vector<NU>, &Vector<NU>)>,
-    k: &mut Vector<NU>,
-    gain: &mut Matrix<NU, NX>,
-    vx: &mut Vector<NX>,
-    vxx: &mut Matrix<NX, NX>,
-) -> Option<[f64; 2]> {
-    let quu_reg = q.quu + Matrix::<NU, NU>::identity() * mu;
-    let quu_reg = 0.5 * (quu_reg + quu_reg.transpose());
+    du_limits: Option<(&VectorOf<U>, &VectorOf<U>, &VectorOf<U>)>,
+    k: &mut VectorOf<U>,
+    gain: &mut MatrixOf<U, X>,
+    vx: &mut VectorOf<X>,
+    vxx: &mut MatrixOf<X, X>,
+) -> Option<[f64; 2]>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    // (Q_uu + mu I + (Q_uu + mu I)^T) / 2
+    let nu = q.quu.nrows();
+    for j in 0..nu {
+        for i in 0..nu {
+            let d = if i == j { mu } else { 0.0 };
+            s.quu_reg[(i, j)] = 0.5 * ((q.quu[(i, j)] + d) + (q.quu[(j, i)] + d));
+        }
+    }
     // (12) k = -Q_uu^-1 Q_u, K = -Q_uu^-1 Q_ux
     match du_limits {
         None => {
             // Q_uu is small (NU x NU): one explicit inverse and two products are much cheaper
             // than NX + 1 pairs of triangular solves.
-            let neg_inv = -kernels::spd_inverse(&quu_reg)?;
-            *k = kernels::mul(&neg_inv, &q.qu);
-            *gain = kernels::mul(&neg_inv, &q.qux);
+            if !kernels::spd_inverse_to(&mut s.neg_inv, &s.quu_reg, &mut s.chol, &mut s.chol_inv) {
+                return None;
+            }
+            s.neg_inv.neg_mut();
+            kernels::mul_to(k, &s.neg_inv, &q.qu);
+            kernels::mul_to(gain, &s.neg_inv, &q.qux);
         }
         Some((lower, upper, k0)) => {
-            let sol = boxqp::solve(&quu_reg, &q.qu, lower, upper, k0)?;
-            *gain = -sol.chol_free.solve(&q.qux);
+            let sol = boxqp::solve(&s.quu_reg, &q.qu, lower, upper, k0)?;
+            gain.copy_from(&sol.chol_free.solve(&q.qux));
+            gain.neg_mut();
             for (i, free) in sol.free.iter().enumerate() {
                 if !free {
                     gain.row_mut(i).fill(0.0);
                 }
             }
-            *k = sol.k;
+            k.copy_from(&sol.k);
         }
     }
     // (13b) V_x = Q_x + K^T (Q_uu k + Q_u) + Q_ux^T k
-    let quu_k = kernels::mul(&q.quu, k);
-    *vx = q.qx + kernels::tr_mul_vec(gain, &(quu_k + q.qu)) + kernels::tr_mul_vec(&q.qux, k);
+    kernels::mul_to(&mut s.quu_k, &q.quu, k);
+    s.quu_k_qu.copy_from(&s.quu_k);
+    s.quu_k_qu += &q.qu;
+    kernels::tr_mul_vec_to(&mut s.gain_term, gain, &s.quu_k_qu);
+    kernels::tr_mul_vec_to(&mut s.k_term, &q.qux, k);
+    for i in 0..vx.len() {
+        vx[i] = q.qx[i] + s.gain_term[i] + s.k_term[i];
+    }
     // (13c) V_xx = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K = M + M^T
-    let n = kernels::mul_add(1.0, &q.qux, &(q.quu * 0.5), gain);
-    let m = kernels::mul_add(0.5, &q.qxx, &kernels::transpose(gain), &n);
-    kernels::sym_sum_to(vxx, &m);
+    s.half_quu.copy_from(&q.quu);
+    s.half_quu *= 0.5;
+    kernels::mul_add_to(&mut s.n, 1.0, &q.qux, &s.half_quu, gain);
+    kernels::transpose_to(&mut s.gain_t, gain);
+    kernels::mul_add_to(&mut s.m, 0.5, &q.qxx, &s.gain_t, &s.n);
+    kernels::sym_sum_to(vxx, &s.m);
     // (13a)
-    Some([k.dot(&q.qu), 0.5 * k.dot(&quu_k)])
+    Some([k.dot(&q.qu), 0.5 * k.dot(&s.quu_k)])
 }
 
 /// Why [`Ddp::solve`] returned.
@@ -383,9 +547,12 @@ pub struct SolveSummary {
 
 /// How [`Ddp::solve`] initialises its controls.
 #[derive(Clone, Copy, Debug)]
-pub enum WarmStart<'a, const NX: usize, const NU: usize> {
+pub enum WarmStart<'a, X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Use these controls (one per step of the horizon).
-    Controls(&'a [Vector<NU>]),
+    Controls(&'a [VectorOf<U>]),
     /// Reuse the workspace's current controls (after [`Ddp::shift`] in MPC).
     Current,
     /// A trajectory the caller has already rolled out from `x0` with the same dynamics: the
@@ -394,9 +561,9 @@ pub enum WarmStart<'a, const NX: usize, const NU: usize> {
     /// out several candidate starts and keeps the cheapest, [`crate::controller::Ihmpc`]).
     Rollout {
         /// The states `x(0) = x0, ..., x(T)`.
-        states: &'a [Vector<NX>],
+        states: &'a [VectorOf<X>],
         /// The controls `u(0), ..., u(T - 1)`.
-        controls: &'a [Vector<NU>],
+        controls: &'a [VectorOf<U>],
     },
 }
 
@@ -404,38 +571,83 @@ pub enum WarmStart<'a, const NX: usize, const NU: usize> {
 /// model is already about 150 MB, and a longer one is a typing error, not a plan.
 pub const MAX_HORIZON: usize = 100_000;
 
+/// Largest state or control dimension [`Ddp::with_dims`] accepts: the workspace holds
+/// `horizon` dense `NX x NX` matrices, and a model of more than a few thousand states is
+/// beyond dense DDP.
+pub const MAX_DIMENSION: usize = 4096;
+
 /// The DDP workspace: the nominal trajectory, the local models along it, the gains and the
-/// value models, all sized once for a horizon of `T` steps.
+/// value models, all sized once for a horizon of `T` steps and for the model's dimensions
+/// (`Const` or `Dyn`).
 #[derive(Clone, Debug)]
-pub struct Ddp<const NX: usize, const NU: usize> {
-    options: DdpOptions<NU>,
+pub struct Ddp<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    options: DdpOptions<U>,
     horizon: usize,
-    xs: Vec<Vector<NX>>,
-    us: Vec<Vector<NU>>,
-    xs_new: Vec<Vector<NX>>,
-    us_new: Vec<Vector<NU>>,
-    lin: Vec<Linearization<NX, NU>>,
-    quad: Vec<CostQuadratic<NX, NU>>,
-    k: Vec<Vector<NU>>,
-    gains: Vec<Matrix<NU, NX>>,
-    vx: Vec<Vector<NX>>,
-    vxx: Vec<Matrix<NX, NX>>,
+    dims: (X, U),
+    xs: Vec<VectorOf<X>>,
+    us: Vec<VectorOf<U>>,
+    xs_new: Vec<VectorOf<X>>,
+    us_new: Vec<VectorOf<U>>,
+    lin: Vec<Linearization<X, U>>,
+    quad: Vec<CostQuadratic<X, U>>,
+    k: Vec<VectorOf<U>>,
+    gains: Vec<MatrixOf<U, X>>,
+    vx: Vec<VectorOf<X>>,
+    vxx: Vec<MatrixOf<X, X>>,
+    work: Work<X, U>,
     cost: f64,
     mu: f64,
     dmu: f64,
     has_trajectory: bool,
 }
 
+/// The per-stage temporaries of one iteration.
+#[derive(Clone, Debug)]
+struct Work<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    q: QCoefficients<X, U>,
+    backward: BackwardScratch<X, U>,
+    tensor: Contraction<X, U>,
+    terminal_hessian: MatrixOf<X, X>,
+    lo: VectorOf<U>,
+    hi: VectorOf<U>,
+    k0: VectorOf<U>,
+    dx: VectorOf<X>,
+    kdx: VectorOf<U>,
+}
+
+/// An error naming `field` unless `v` has `n` entries (always true for compile-time sizes).
+fn check_len<D: Dim>(field: &str, v: &VectorOf<D>, n: usize) -> Result<()>
+where
+    DefaultAllocator: Allocator<D>,
+{
+    if v.len() == n {
+        Ok(())
+    } else {
+        Err(Error::Dimension {
+            field: field.into(),
+            expected: n,
+            got: v.len(),
+        })
+    }
+}
+
 /// Trajectory cost (eq. 2): running costs plus the terminal cost. `None` if not finite.
-fn trajectory_cost<C, T, const NX: usize, const NU: usize>(
+fn trajectory_cost<C, T, X: Dim, U: Dim>(
     cost: &C,
     terminal: &T,
-    xs: &[Vector<NX>],
-    us: &[Vector<NU>],
+    xs: &[VectorOf<X>],
+    us: &[VectorOf<U>],
 ) -> Option<f64>
 where
-    C: RunningCost<NX, NU> + ?Sized,
-    T: TerminalCost<NX> + ?Sized,
+    C: RunningCost<X, U> + ?Sized,
+    T: TerminalCost<X> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     let mut j = 0.0;
     for (x, u) in xs.iter().zip(us) {
@@ -445,10 +657,24 @@ where
     j.is_finite().then_some(j)
 }
 
-impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
+impl<X: DimName, U: DimName> Ddp<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// A workspace for horizon `horizon` (number of controls; the trajectory has
-    /// `horizon + 1` states), at most [`MAX_HORIZON`].
-    pub fn new(horizon: usize, options: DdpOptions<NU>) -> Result<Self> {
+    /// `horizon + 1` states), at most [`MAX_HORIZON`], for compile-time sizes.
+    pub fn new(horizon: usize, options: DdpOptions<U>) -> Result<Self> {
+        Self::with_dims(X::name(), U::name(), horizon, options)
+    }
+}
+
+impl<X: Dim, U: Dim> Ddp<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    /// A workspace for a model of state dimension `nx` and control dimension `nu` (for a
+    /// runtime-sized model, `Dyn(n)`; see [`Dynamics::dims`]) and horizon `horizon`.
+    pub fn with_dims(nx: X, nu: U, horizon: usize, options: DdpOptions<U>) -> Result<Self> {
         if horizon == 0 {
             return Err(Error::invalid("horizon", "must be at least 1 step"));
         }
@@ -458,38 +684,46 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
                 format!("must be at most {MAX_HORIZON} steps, got {horizon}"),
             ));
         }
+        for (name, n) in [("state dimension", nx.value()), ("control dimension", nu.value())] {
+            if n == 0 || n > MAX_DIMENSION {
+                return Err(Error::invalid(
+                    name,
+                    format!("must be between 1 and {MAX_DIMENSION}, got {n}"),
+                ));
+            }
+        }
         options.validate()?;
+        if let Some(l) = &options.limits {
+            check_len("control_limits lower", &l.lower, nu.value())?;
+            check_len("control_limits upper", &l.upper, nu.value())?;
+        }
         let mu = options.mu_init;
+        let (x, u) = (nx, nu);
         Ok(Ddp {
             options,
             horizon,
-            xs: vec![Vector::zeros(); horizon + 1],
-            us: vec![Vector::zeros(); horizon],
-            xs_new: vec![Vector::zeros(); horizon + 1],
-            us_new: vec![Vector::zeros(); horizon],
-            lin: vec![
-                Linearization {
-                    next: Vector::zeros(),
-                    fx: Matrix::zeros(),
-                    fu: Matrix::zeros()
-                };
-                horizon
-            ],
-            quad: vec![
-                CostQuadratic {
-                    l: 0.0,
-                    lx: Vector::zeros(),
-                    lu: Vector::zeros(),
-                    lxx: Matrix::zeros(),
-                    luu: Matrix::zeros(),
-                    lux: Matrix::zeros()
-                };
-                horizon
-            ],
-            k: vec![Vector::zeros(); horizon],
-            gains: vec![Matrix::zeros(); horizon],
-            vx: vec![Vector::zeros(); horizon + 1],
-            vxx: vec![Matrix::zeros(); horizon + 1],
+            dims: (x, u),
+            xs: vec![zeros(x); horizon + 1],
+            us: vec![zeros(u); horizon],
+            xs_new: vec![zeros(x); horizon + 1],
+            us_new: vec![zeros(u); horizon],
+            lin: vec![Linearization::zeros(x, u); horizon],
+            quad: vec![CostQuadratic::zeros(x, u); horizon],
+            k: vec![zeros(u); horizon],
+            gains: vec![zeros_mat(u, x); horizon],
+            vx: vec![zeros(x); horizon + 1],
+            vxx: vec![zeros_mat(x, x); horizon + 1],
+            work: Work {
+                q: QCoefficients::zeros_of(x, u),
+                backward: BackwardScratch::new(x, u),
+                tensor: Contraction::zeros_of(x, u),
+                terminal_hessian: zeros_mat(x, x),
+                lo: zeros(u),
+                hi: zeros(u),
+                k0: zeros(u),
+                dx: zeros(x),
+                kdx: zeros(u),
+            },
             cost: f64::INFINITY,
             mu,
             dmu: 1.0,
@@ -502,45 +736,54 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
         self.horizon
     }
 
+    /// The state and control dimensions the workspace was sized for.
+    pub fn dims(&self) -> (X, U) {
+        self.dims
+    }
+
     /// The settings.
-    pub fn options(&self) -> &DdpOptions<NU> {
+    pub fn options(&self) -> &DdpOptions<U> {
         &self.options
     }
 
     /// Replace the settings (the regularisation state is kept).
-    pub fn set_options(&mut self, options: DdpOptions<NU>) -> Result<()> {
+    pub fn set_options(&mut self, options: DdpOptions<U>) -> Result<()> {
         options.validate()?;
+        if let Some(l) = &options.limits {
+            check_len("control_limits lower", &l.lower, self.dims.1.value())?;
+            check_len("control_limits upper", &l.upper, self.dims.1.value())?;
+        }
         self.options = options;
         Ok(())
     }
 
     /// Nominal states `x(1..N)` of the last accepted trajectory.
-    pub fn states(&self) -> &[Vector<NX>] {
+    pub fn states(&self) -> &[VectorOf<X>] {
         &self.xs
     }
 
     /// Nominal controls `u(1..N-1)`.
-    pub fn controls(&self) -> &[Vector<NU>] {
+    pub fn controls(&self) -> &[VectorOf<U>] {
         &self.us
     }
 
     /// Open-loop terms `k(i)` of eq. (12) from the last backward pass.
-    pub fn feedforward(&self) -> &[Vector<NU>] {
+    pub fn feedforward(&self) -> &[VectorOf<U>] {
         &self.k
     }
 
     /// Feedback gains `K(i)` of eq. (12) from the last backward pass.
-    pub fn gains(&self) -> &[Matrix<NU, NX>] {
+    pub fn gains(&self) -> &[MatrixOf<U, X>] {
         &self.gains
     }
 
     /// Value gradients `V_x(i)` (eq. 13b) from the last backward pass, `i = 0..=N`.
-    pub fn value_gradients(&self) -> &[Vector<NX>] {
+    pub fn value_gradients(&self) -> &[VectorOf<X>] {
         &self.vx
     }
 
     /// Value Hessians `V_xx(i)` (eq. 13c) from the last backward pass, `i = 0..=N`.
-    pub fn value_hessians(&self) -> &[Matrix<NX, NX>] {
+    pub fn value_hessians(&self) -> &[MatrixOf<X, X>] {
         &self.vxx
     }
 
@@ -562,13 +805,13 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
 
     /// The MPC warm start of §IV: shift the controls and gains by one step and append `last`
     /// as the final control.
-    pub fn shift(&mut self, last: &Vector<NU>) {
+    pub fn shift(&mut self, last: &VectorOf<U>) {
         self.us.rotate_left(1);
-        self.us[self.horizon - 1] = *last;
+        self.us[self.horizon - 1].copy_from(last);
         self.k.rotate_left(1);
-        self.k[self.horizon - 1] = Vector::zeros();
+        self.k[self.horizon - 1].fill(0.0);
         self.gains.rotate_left(1);
-        self.gains[self.horizon - 1] = Matrix::zeros();
+        self.gains[self.horizon - 1].fill(0.0);
     }
 
     fn increase_mu(&mut self) {
@@ -587,18 +830,19 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
     }
 
     /// Roll `us_new` out from `x0` into `xs_new` (clamped to the limits); `false` if a state
-    /// is not finite.
-    fn rollout_new<D: Dynamics<NX, NU> + ?Sized>(&mut self, dynamics: &D, x0: &Vector<NX>) -> bool {
-        self.xs_new[0] = *x0;
+    /// is not finite or not of the state's size.
+    fn rollout_new<D: Dynamics<X, U> + ?Sized>(&mut self, dynamics: &D, x0: &VectorOf<X>) -> bool {
+        let nx = self.dims.0.value();
+        self.xs_new[0].copy_from(x0);
         for i in 0..self.horizon {
             if let Some(l) = &self.options.limits {
-                self.us_new[i] = l.clamp(&self.us_new[i]);
+                l.clamp_mut(&mut self.us_new[i]);
             }
-            let next = dynamics.step(&self.xs_new[i], &self.us_new[i]);
-            if !all_finite(&next) {
+            let (done, next) = self.xs_new.split_at_mut(i + 1);
+            dynamics.step_into(&done[i], &self.us_new[i], &mut next[0]);
+            if next[0].len() != nx || !all_finite(&next[0]) {
                 return false;
             }
-            self.xs_new[i + 1] = next;
         }
         true
     }
@@ -609,27 +853,35 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
     /// skipped for dynamics that declare themselves affine ([`Dynamics::is_affine`]).
     fn backward_pass<D, T>(&mut self, dynamics: &D, terminal: &T) -> Option<[f64; 2]>
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        T: TerminalCost<NX> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        T: TerminalCost<X> + ?Sized,
     {
         let n = self.horizon;
-        let (_, lx, lxx) = terminal.quadratize(&self.xs[n]);
-        self.vx[n] = lx;
+        let w = &mut self.work;
+        terminal.quadratize_into(&self.xs[n], &mut self.vx[n], &mut w.terminal_hessian);
         // The Q coefficients treat V_xx' as symmetric.
-        self.vxx[n] = 0.5 * (lxx + lxx.transpose());
+        let lxx = &w.terminal_hessian;
+        let nx = lxx.nrows();
+        let vxx_n = &mut self.vxx[n];
+        for j in 0..nx {
+            for i in 0..nx {
+                vxx_n[(i, j)] = 0.5 * (lxx[(i, j)] + lxx[(j, i)]);
+            }
+        }
         let with_tensor = self.options.second_order && !dynamics.is_affine();
-        let mut q = QCoefficients::zeros();
         let mut dv = [0.0, 0.0];
         for i in (0..n).rev() {
-            let tensor =
-                with_tensor.then(|| dynamics.contract_hessian(&self.xs[i], &self.us[i], &self.vx[i + 1]));
+            if with_tensor {
+                dynamics.contract_hessian_into(&self.xs[i], &self.us[i], &self.vx[i + 1], &mut w.tensor);
+            }
             q_coefficients_into(
-                &mut q,
+                &mut w.q,
+                &mut w.backward,
                 &self.lin[i],
                 &self.quad[i],
                 &self.vx[i + 1],
                 &self.vxx[i + 1],
-                tensor.as_ref(),
+                with_tensor.then_some(&w.tensor),
             );
             let (k, gain, vx, vxx) = (
                 &mut self.k[i],
@@ -638,21 +890,32 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
                 &mut self.vxx[i],
             );
             let step = match &self.options.limits {
-                None => backward_step_into(&q, self.mu, None, k, gain, vx, vxx),
+                None => backward_step_into(&w.q, &mut w.backward, self.mu, None, k, gain, vx, vxx),
                 Some(l) => {
-                    let lo = l.lower - self.us[i];
-                    let hi = l.upper - self.us[i];
-                    let k0 = *k;
-                    backward_step_into(&q, self.mu, Some((&lo, &hi, &k0)), k, gain, vx, vxx)
+                    w.lo.copy_from(&l.lower);
+                    w.lo -= &self.us[i];
+                    w.hi.copy_from(&l.upper);
+                    w.hi -= &self.us[i];
+                    w.k0.copy_from(k);
+                    backward_step_into(
+                        &w.q,
+                        &mut w.backward,
+                        self.mu,
+                        Some((&w.lo, &w.hi, &w.k0)),
+                        k,
+                        gain,
+                        vx,
+                        vxx,
+                    )
                 }
             };
             let finite = step.is_some() && all_finite(vx) & all_finite(vxx);
             let Some(step) = step.filter(|_| finite) else {
                 // Leave no non-finite value in the workspace.
-                *k = Vector::zeros();
-                *gain = Matrix::zeros();
-                *vx = Vector::zeros();
-                *vxx = Matrix::zeros();
+                k.fill(0.0);
+                gain.fill(0.0);
+                vx.fill(0.0);
+                vxx.fill(0.0);
                 return None;
             };
             dv[0] += step[0];
@@ -661,17 +924,38 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
         Some(dv)
     }
 
-    /// Quadratic models of dynamics and cost along the nominal trajectory; `false` if any
-    /// derivative is not finite.
-    fn linearize_all<D, C>(&mut self, dynamics: &D, cost: &C) -> bool
+    /// Quadratic models of dynamics and cost along the nominal trajectory; `Ok(false)` if any
+    /// derivative is not finite, an error if the model wrote a derivative of the wrong shape.
+    fn linearize_all<D, C>(&mut self, dynamics: &D, cost: &C) -> Result<bool>
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
     {
+        let (nx, nu) = (self.dims.0.value(), self.dims.1.value());
         for i in 0..self.horizon {
             dynamics.linearize_into(&self.xs[i], &self.us[i], &mut self.lin[i]);
             cost.quadratize_into(&self.xs[i], &self.us[i], &mut self.quad[i]);
             let (l, q) = (&self.lin[i], &self.quad[i]);
+            let shapes = [
+                ("dynamics f_x", l.fx.shape(), (nx, nx)),
+                ("dynamics f_u", l.fu.shape(), (nx, nu)),
+                ("cost l_x", q.lx.shape(), (nx, 1)),
+                ("cost l_u", q.lu.shape(), (nu, 1)),
+                ("cost l_xx", q.lxx.shape(), (nx, nx)),
+                ("cost l_uu", q.luu.shape(), (nu, nu)),
+                ("cost l_ux", q.lux.shape(), (nu, nx)),
+            ];
+            for (field, got, expected) in shapes {
+                if got != expected {
+                    return Err(Error::invalid(
+                        field,
+                        format!(
+                            "the model wrote a {}x{} matrix, expected {}x{}",
+                            got.0, got.1, expected.0, expected.1
+                        ),
+                    ));
+                }
+            }
             let finite = all_finite(&l.fx)
                 & all_finite(&l.fu)
                 & all_finite(&q.lx)
@@ -680,10 +964,10 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
                 & all_finite(&q.luu)
                 & all_finite(&q.lux);
             if !finite {
-                return false;
+                return Ok(false);
             }
         }
-        true
+        Ok(true)
     }
 
     /// Run DDP from the initial state `x0` (eq. 14a), warm-started as `warm` says, until
@@ -698,15 +982,28 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
         dynamics: &D,
         cost: &C,
         terminal: &T,
-        x0: &Vector<NX>,
-        warm: WarmStart<'_, NX, NU>,
+        x0: &VectorOf<X>,
+        warm: WarmStart<'_, X, U>,
     ) -> Result<SolveSummary>
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
-        T: TerminalCost<NX> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
+        T: TerminalCost<X> + ?Sized,
     {
         let start = Instant::now();
+        let (nx, nu) = (self.dims.0.value(), self.dims.1.value());
+        let (mx, mdu) = dynamics.dims();
+        if (mx.value(), mdu.value()) != (nx, nu) {
+            return Err(Error::invalid(
+                "dynamics",
+                format!(
+                    "the model has {} states and {} controls, the workspace was sized for {nx} and {nu}",
+                    mx.value(),
+                    mdu.value()
+                ),
+            ));
+        }
+        check_len("initial state x0", x0, nx)?;
         if !x0.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite("initial state x0".into()));
         }
@@ -719,15 +1016,18 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
                         got: us.len(),
                     });
                 }
+                for u in us {
+                    check_len("warm start controls", u, nu)?;
+                }
                 if !us.iter().all(|u| u.iter().all(|v| v.is_finite())) {
                     return Err(Error::NonFinite("warm start controls".into()));
                 }
-                self.us_new.copy_from_slice(us);
+                self.us_new.clone_from_slice(us);
             }
             WarmStart::Current => {
-                let us = std::mem::take(&mut self.us);
-                self.us_new.copy_from_slice(&us);
-                self.us = us;
+                for (new, u) in self.us_new.iter_mut().zip(&self.us) {
+                    new.copy_from(u);
+                }
             }
             WarmStart::Rollout { states, controls } => {
                 if controls.len() != self.horizon || states.len() != self.horizon + 1 {
@@ -737,19 +1037,29 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
                         got: controls.len(),
                     });
                 }
+                for x in states {
+                    check_len("warm start rollout states", x, nx)?;
+                }
+                for u in controls {
+                    check_len("warm start rollout controls", u, nu)?;
+                }
                 if !(states.iter().all(all_finite) && controls.iter().all(all_finite)) || states[0] != *x0 {
                     return Err(Error::NonFinite(
                         "warm start rollout (non-finite, or not starting at x0)".into(),
                     ));
                 }
-                self.us_new.copy_from_slice(controls);
-                self.xs_new.copy_from_slice(states);
+                for (new, u) in self.us_new.iter_mut().zip(controls) {
+                    new.copy_from(u);
+                }
+                for (new, x) in self.xs_new.iter_mut().zip(states) {
+                    new.copy_from(x);
+                }
             }
         }
         let rolled = matches!(warm, WarmStart::Rollout { .. });
         if !rolled && !self.rollout_new(dynamics, x0) {
             return Err(Error::NonFinite(
-                "initial rollout: the dynamics returned a non-finite state".into(),
+                "initial rollout: the dynamics returned a non-finite state (or one of the wrong size)".into(),
             ));
         }
         let Some(j0) = trajectory_cost(cost, terminal, &self.xs_new, &self.us_new) else {
@@ -760,7 +1070,7 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
         self.cost = j0;
         self.has_trajectory = true;
 
-        let out_of_time = |opts: &DdpOptions<NU>| {
+        let out_of_time = |opts: &DdpOptions<U>| {
             opts.max_seconds
                 .is_some_and(|s| start.elapsed().as_secs_f64() >= s)
         };
@@ -781,7 +1091,7 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
                 break;
             }
             if need_derivatives {
-                if !self.linearize_all(dynamics, cost) {
+                if !self.linearize_all(dynamics, cost)? {
                     summary.stop = StopReason::NonFiniteDerivatives;
                     break;
                 }
@@ -811,14 +1121,30 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
             let mut accepted = None;
             for ai in 0..n_alphas {
                 let alpha = self.options.alphas[ai];
-                self.xs_new[0] = *x0;
+                self.xs_new[0].copy_from(x0);
+                let w = &mut self.work;
                 for i in 0..self.horizon {
-                    let dx = self.xs_new[i] - self.xs[i];
-                    self.us_new[i] = self.us[i] + self.k[i] * alpha + kernels::mul(&self.gains[i], &dx);
-                    if let Some(l) = &self.options.limits {
-                        self.us_new[i] = l.clamp(&self.us_new[i]);
+                    let (done, next) = self.xs_new.split_at_mut(i + 1);
+                    let (x_new, x) = (&done[i], &self.xs[i]);
+                    for j in 0..nx {
+                        w.dx[j] = x_new[j] - x[j];
                     }
-                    self.xs_new[i + 1] = dynamics.step(&self.xs_new[i], &self.us_new[i]);
+                    kernels::mul_to(&mut w.kdx, &self.gains[i], &w.dx);
+                    let (u_new, u, k) = (&mut self.us_new[i], &self.us[i], &self.k[i]);
+                    for j in 0..nu {
+                        u_new[j] = u[j] + k[j] * alpha + w.kdx[j];
+                    }
+                    if let Some(l) = &self.options.limits {
+                        l.clamp_mut(u_new);
+                    }
+                    dynamics.step_into(x_new, u_new, &mut next[0]);
+                    if next[0].len() != nx {
+                        return Err(Error::Dimension {
+                            field: "dynamics step".into(),
+                            expected: nx,
+                            got: next[0].len(),
+                        });
+                    }
                 }
                 let Some(jn) = (self.xs_new.iter().all(all_finite))
                     .then(|| trajectory_cost(cost, terminal, &self.xs_new, &self.us_new))
@@ -885,6 +1211,7 @@ impl<const NX: usize, const NU: usize> Ddp<NX, NU> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{Matrix, Vector};
     use rand::SeedableRng;
     use rand_distr::{Distribution, StandardNormal};
 
@@ -901,13 +1228,13 @@ mod tests {
     /// terms and regularisation.
     fn check<const NX: usize, const NU: usize>(seed: u64) {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let lin = Linearization::<NX, NU> {
+        let lin = Linearization::<Const<NX>, Const<NU>> {
             next: random(&mut rng),
             fx: random(&mut rng),
             fu: random(&mut rng),
         };
         let m = random::<NU, NU>(&mut rng);
-        let cost = CostQuadratic::<NX, NU> {
+        let cost = CostQuadratic::<Const<NX>, Const<NU>> {
             l: 0.0,
             lx: random(&mut rng),
             lu: random(&mut rng),
@@ -918,7 +1245,7 @@ mod tests {
         let vx: Vector<NX> = random(&mut rng);
         let g = random::<NX, NX>(&mut rng);
         let vxx = g * g.transpose();
-        let t = Contraction::<NX, NU> {
+        let t = Contraction::<Const<NX>, Const<NU>> {
             xx: symmetric(&mut rng) * 0.1,
             uu: symmetric(&mut rng) * 0.1,
             ux: random::<NU, NX>(&mut rng) * 0.1,

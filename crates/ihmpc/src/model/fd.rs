@@ -1,8 +1,15 @@
 //! Central finite differences: the generic fallback for every derivative in [`super`].
 //!
 //! Steps are relative, `h = eps^(1/3) * max(1, |x_j|)` for first derivatives (error O(h^2)).
+//! For runtime-sized models these fallbacks allocate their few scratch vectors per call; a
+//! model evaluated in a hot loop provides its own derivatives.
 
-use super::{Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector};
+use super::{
+    Alloc, Contraction, CostQuadratic, Dynamics, Linearization, MatrixOf, RunningCost, TerminalCost,
+    VectorOf, zeros, zeros_mat,
+};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim};
 
 /// Step for central first differences at coordinate value `v`.
 #[inline]
@@ -17,19 +24,17 @@ fn step_size2(v: f64) -> f64 {
 }
 
 /// `(f, f_x, f_u)` by central differences of [`Dynamics::step`].
-pub fn jacobians<D, const NX: usize, const NU: usize>(
-    d: &D,
-    x: &Vector<NX>,
-    u: &Vector<NU>,
-) -> Linearization<NX, NU>
+pub fn jacobians<D, X: Dim, U: Dim>(d: &D, x: &VectorOf<X>, u: &VectorOf<U>) -> Linearization<X, U>
 where
-    D: Dynamics<NX, NU> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
+    let (nx, nu) = (x.shape_generic().0, u.shape_generic().0);
     let next = d.step(x, u);
-    let mut fx = Matrix::<NX, NX>::zeros();
-    let mut fu = Matrix::<NX, NU>::zeros();
-    let mut xp = *x;
-    for j in 0..NX {
+    let mut fx = zeros_mat(nx, nx);
+    let mut fu = zeros_mat(nx, nu);
+    let mut xp = x.clone();
+    for j in 0..x.len() {
         let h = step_size(x[j]);
         xp[j] = x[j] + h;
         let a = d.step(&xp, u);
@@ -38,8 +43,8 @@ where
         xp[j] = x[j];
         fx.set_column(j, &((a - b) / (2.0 * h)));
     }
-    let mut up = *u;
-    for j in 0..NU {
+    let mut up = u.clone();
+    for j in 0..u.len() {
         let h = step_size(u[j]);
         up[j] = u[j] + h;
         let a = d.step(x, &up);
@@ -53,19 +58,20 @@ where
 
 /// `(w.f_xx, w.f_uu, w.f_ux)` by central differences of the Jacobians from
 /// [`Dynamics::linearize`], symmetrised.
-pub fn contract_hessian<D, const NX: usize, const NU: usize>(
+pub fn contract_hessian<D, X: Dim, U: Dim>(
     d: &D,
-    x: &Vector<NX>,
-    u: &Vector<NU>,
-    w: &Vector<NX>,
-) -> Contraction<NX, NU>
+    x: &VectorOf<X>,
+    u: &VectorOf<U>,
+    w: &VectorOf<X>,
+) -> Contraction<X, U>
 where
-    D: Dynamics<NX, NU> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     // g(x,u) = w^T f(x,u); grad_x g = f_x^T w, grad_u g = f_u^T w.
-    let mut out = Contraction::<NX, NU>::zeros();
-    let mut xp = *x;
-    for j in 0..NX {
+    let mut out = Contraction::zeros_of(x.shape_generic().0, u.shape_generic().0);
+    let mut xp = x.clone();
+    for j in 0..x.len() {
         let h = step_size2(x[j]);
         xp[j] = x[j] + h;
         let a = d.linearize(&xp, u);
@@ -77,8 +83,8 @@ where
         out.xx.set_column(j, &gx);
         out.ux.set_column(j, &gu);
     }
-    let mut up = *u;
-    for j in 0..NU {
+    let mut up = u.clone();
+    for j in 0..u.len() {
         let h = step_size2(u[j]);
         up[j] = u[j] + h;
         let a = d.linearize(x, &up);
@@ -88,16 +94,19 @@ where
         let gu = (a.fu - b.fu).tr_mul(w) / (2.0 * h);
         out.uu.set_column(j, &gu);
     }
-    out.xx = 0.5 * (out.xx + out.xx.transpose());
-    out.uu = 0.5 * (out.uu + out.uu.transpose());
+    out.xx = (&out.xx + out.xx.transpose()) * 0.5;
+    out.uu = (&out.uu + out.uu.transpose()) * 0.5;
     out
 }
 
 /// Gradient of a scalar function of a vector by central differences.
-pub fn gradient<const N: usize>(f: impl Fn(&Vector<N>) -> f64, x: &Vector<N>) -> Vector<N> {
-    let mut g = Vector::<N>::zeros();
-    let mut xp = *x;
-    for j in 0..N {
+pub fn gradient<N: Dim>(f: impl Fn(&VectorOf<N>) -> f64, x: &VectorOf<N>) -> VectorOf<N>
+where
+    DefaultAllocator: Allocator<N>,
+{
+    let mut g = zeros(x.shape_generic().0);
+    let mut xp = x.clone();
+    for j in 0..x.len() {
         let h = step_size(x[j]);
         xp[j] = x[j] + h;
         let a = f(&xp);
@@ -111,13 +120,17 @@ pub fn gradient<const N: usize>(f: impl Fn(&Vector<N>) -> f64, x: &Vector<N>) ->
 
 /// Hessian of a scalar function by central differences of [`gradient`]-like second
 /// differences, symmetrised.
-pub fn hessian<const N: usize>(f: impl Fn(&Vector<N>) -> f64, x: &Vector<N>) -> Matrix<N, N> {
-    let mut hm = Matrix::<N, N>::zeros();
+pub fn hessian<N: Dim>(f: impl Fn(&VectorOf<N>) -> f64, x: &VectorOf<N>) -> MatrixOf<N, N>
+where
+    DefaultAllocator: Allocator<N> + Allocator<N, N>,
+{
+    let n = x.shape_generic().0;
+    let mut hm = zeros_mat(n, n);
     let f0 = f(x);
-    let mut xp = *x;
-    for i in 0..N {
+    let mut xp = x.clone();
+    for i in 0..x.len() {
         let hi = step_size2(x[i]);
-        for j in i..N {
+        for j in i..x.len() {
             let hj = step_size2(x[j]);
             let v = if i == j {
                 xp[i] = x[i] + hi;
@@ -145,22 +158,19 @@ pub fn hessian<const N: usize>(f: impl Fn(&Vector<N>) -> f64, x: &Vector<N>) -> 
 }
 
 /// The quadratic model of a running cost by central differences.
-pub fn cost_quadratic<C, const NX: usize, const NU: usize>(
-    c: &C,
-    x: &Vector<NX>,
-    u: &Vector<NU>,
-) -> CostQuadratic<NX, NU>
+pub fn cost_quadratic<C, X: Dim, U: Dim>(c: &C, x: &VectorOf<X>, u: &VectorOf<U>) -> CostQuadratic<X, U>
 where
-    C: RunningCost<NX, NU> + ?Sized,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     let l = c.cost(x, u);
     let lx = gradient(|xx| c.cost(xx, u), x);
     let lu = gradient(|uu| c.cost(x, uu), u);
     let lxx = hessian(|xx| c.cost(xx, u), x);
     let luu = hessian(|uu| c.cost(x, uu), u);
-    let mut lux = Matrix::<NU, NX>::zeros();
-    let mut xp = *x;
-    for j in 0..NX {
+    let mut lux = zeros_mat(u.shape_generic().0, x.shape_generic().0);
+    let mut xp = x.clone();
+    for j in 0..x.len() {
         let h = step_size2(x[j]);
         xp[j] = x[j] + h;
         let a = gradient(|uu| c.cost(&xp, uu), u);
@@ -180,9 +190,10 @@ where
 }
 
 /// The quadratic model of a terminal cost by central differences.
-pub fn terminal_quadratic<T, const NX: usize>(t: &T, x: &Vector<NX>) -> (f64, Vector<NX>, Matrix<NX, NX>)
+pub fn terminal_quadratic<T, X: Dim>(t: &T, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>)
 where
-    T: TerminalCost<NX> + ?Sized,
+    T: TerminalCost<X> + ?Sized,
+    DefaultAllocator: Allocator<X> + Allocator<X, X>,
 {
     (
         t.cost(x),
@@ -196,20 +207,28 @@ where
 #[derive(Clone, Copy, Debug)]
 pub struct FiniteDifferences<'a, M: ?Sized>(pub &'a M);
 
-impl<D, const NX: usize, const NU: usize> Dynamics<NX, NU> for FiniteDifferences<'_, D>
+impl<D, X: Dim, U: Dim> Dynamics<X, U> for FiniteDifferences<'_, D>
 where
-    D: Dynamics<NX, NU> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
-    fn step(&self, x: &Vector<NX>, u: &Vector<NU>) -> Vector<NX> {
+    fn dims(&self) -> (X, U) {
+        self.0.dims()
+    }
+    fn step(&self, x: &VectorOf<X>, u: &VectorOf<U>) -> VectorOf<X> {
         self.0.step(x, u)
+    }
+    fn step_into(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut VectorOf<X>) {
+        self.0.step_into(x, u, out)
     }
 }
 
-impl<C, const NX: usize, const NU: usize> RunningCost<NX, NU> for FiniteDifferences<'_, C>
+impl<C, X: Dim, U: Dim> RunningCost<X, U> for FiniteDifferences<'_, C>
 where
-    C: RunningCost<NX, NU> + ?Sized,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
-    fn cost(&self, x: &Vector<NX>, u: &Vector<NU>) -> f64 {
+    fn cost(&self, x: &VectorOf<X>, u: &VectorOf<U>) -> f64 {
         self.0.cost(x, u)
     }
 }

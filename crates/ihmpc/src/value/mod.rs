@@ -17,6 +17,7 @@ use crate::cycle::LimitCycle;
 use crate::ddp::{backward_step, q_coefficients};
 use crate::error::{Error, Result};
 use crate::linalg::cyclic;
+use crate::model::Const;
 use crate::model::{
     Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, Vector, all_finite,
 };
@@ -246,12 +247,12 @@ pub struct FitReport {
 /// Everything the backward step `B` at one cycle point needs, computed once.
 #[derive(Clone, Debug)]
 struct PointModel<const NX: usize, const NU: usize> {
-    lin: Linearization<NX, NU>,
-    cost: CostQuadratic<NX, NU>,
+    lin: Linearization<Const<NX>, Const<NU>>,
+    cost: CostQuadratic<Const<NX>, Const<NU>>,
     /// `f(x(i), u(i)) - x(i+1)`.
     defect: Vector<NX>,
     /// `e_j . f_(xx,uu,ux)` for each state coordinate `j` (empty for iLQR).
-    tensor: Vec<Contraction<NX, NU>>,
+    tensor: Vec<Contraction<Const<NX>, Const<NU>>>,
 }
 
 struct Stage<const NX: usize, const NU: usize> {
@@ -268,8 +269,8 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
         options: &ValueFitOptions,
     ) -> Result<Self>
     where
-        D: Dynamics<NX, NU> + ?Sized,
-        C: RunningCost<NX, NU> + ?Sized,
+        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
     {
         check_cycle(cycle)?;
         if let Some(&j) = options.invariant.iter().find(|&&j| j >= NX) {
@@ -348,7 +349,7 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
         let p = &self.points[i];
         let vx_pred = vx_next + vxx_next * p.defect;
         let tensor = (!p.tensor.is_empty()).then(|| {
-            let mut t = Contraction::<NX, NU>::zeros();
+            let mut t = Contraction::<Const<NX>, Const<NU>>::zeros();
             for (j, tj) in p.tensor.iter().enumerate() {
                 t.xx += tj.xx * vx_pred[j];
                 t.uu += tj.uu * vx_pred[j];
@@ -407,7 +408,7 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
 }
 
 /// Project the joint Hessian `[l_xx l_ux^T; l_ux l_uu]` onto the positive semi-definite cone.
-fn convexify<const NX: usize, const NU: usize>(c: &mut CostQuadratic<NX, NU>) {
+fn convexify<const NX: usize, const NU: usize>(c: &mut CostQuadratic<Const<NX>, Const<NU>>) {
     let n = NX + NU;
     let mut h = DMatrix::<f64>::zeros(n, n);
     h.view_mut((0, 0), (NX, NX)).copy_from(&c.lxx);
@@ -530,8 +531,8 @@ pub fn backward_integration<D, C, const NX: usize, const NU: usize>(
     options: &ValueFitOptions,
 ) -> Result<(ValueModel<NX, NU>, FitReport)>
 where
-    D: Dynamics<NX, NU> + ?Sized,
-    C: RunningCost<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
 {
     backward_integration_from(dynamics, cost, cycle, None, options)
 }
@@ -547,8 +548,8 @@ pub fn backward_integration_from<D, C, const NX: usize, const NU: usize>(
     options: &ValueFitOptions,
 ) -> Result<(ValueModel<NX, NU>, FitReport)>
 where
-    D: Dynamics<NX, NU> + ?Sized,
-    C: RunningCost<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
 {
     let stage = Stage::new(dynamics, cost, cycle, options)?;
     let n = cycle.len();
@@ -603,8 +604,8 @@ pub fn least_squares<D, C, const NX: usize, const NU: usize>(
     options: &ValueFitOptions,
 ) -> Result<(ValueModel<NX, NU>, FitReport)>
 where
-    D: Dynamics<NX, NU> + ?Sized,
-    C: RunningCost<NX, NU> + ?Sized,
+    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
 {
     let stage = Stage::new(dynamics, cost, cycle, options)?;
     let n = cycle.len();

@@ -1,6 +1,7 @@
 //! The hopping task cost of paper §VII-B.
 
 use super::{Hopper, NU, NX};
+use ihmpc::model::Const;
 use ihmpc::model::{CostQuadratic, Matrix, RunningCost, Vector};
 
 /// The running cost `w_speed (vx_com - target_speed)^2 + w_height (z_com - target_height)^2 +
@@ -41,7 +42,7 @@ impl HopperCost {
     }
 }
 
-impl RunningCost<NX, NU> for HopperCost {
+impl RunningCost<Const<NX>, Const<NU>> for HopperCost {
     fn cost(&self, x: &Vector<NX>, u: &Vector<NU>) -> f64 {
         let (p, v) = self.hopper.com(x);
         let ev = v[0] - self.target_speed;
@@ -49,7 +50,7 @@ impl RunningCost<NX, NU> for HopperCost {
         self.w_speed * ev * ev + self.w_height * ez * ez + self.w_control * u.norm_squared()
     }
 
-    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<NX, NU> {
+    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<Const<NX>, Const<NU>> {
         let (val, jac) = self.hopper.com_jacobian(x);
         let ev = val[2] - self.target_speed;
         let ez = val[1] - self.target_height;

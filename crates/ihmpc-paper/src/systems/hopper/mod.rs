@@ -50,6 +50,7 @@ use contact::{MAX_ROWS, Problem};
 use dual::{Real, Tangent};
 use dynamics::{NC, NQ, Params, SPHERES};
 use ihmpc::error::Result;
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, Linearization, Matrix, Vector};
 use nalgebra::{SMatrix, SVector};
 use serde::Serialize;
@@ -197,7 +198,7 @@ pub struct StepAudit {
     pub work: f64,
 }
 
-/// The planar three-capsule hopper, a [`Dynamics<10, 2>`].
+/// The planar three-capsule hopper, a [`Dynamics<Const<10>, Const<2>>`].
 #[derive(Clone, Debug)]
 pub struct Hopper {
     config: HopperConfig,
@@ -971,12 +972,12 @@ impl Hopper {
     }
 }
 
-impl Dynamics<NX, NU> for Hopper {
+impl Dynamics<Const<NX>, Const<NU>> for Hopper {
     fn step(&self, x: &Vector<NX>, u: &Vector<NU>) -> Vector<NX> {
         self.step_report(x, u).next
     }
 
-    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<NX, NU> {
+    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<Const<NX>, Const<NU>> {
         // A clamped torque does not respond to its command.
         let limit = self.config.torque_limit.value().unwrap_or(f64::INFINITY);
         let free = [u[0].abs() <= limit, u[1].abs() <= limit];
@@ -1019,7 +1020,7 @@ impl Dynamics<NX, NU> for Hopper {
 
 impl Hopper {
     /// The semi-implicit Euler step with its Jacobians, chained over the substeps.
-    fn euler_linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<NX, NU> {
+    fn euler_linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<Const<NX>, Const<NU>> {
         let mut q = to_arr::<NQ>(x, 0);
         let mut v = to_arr::<NQ>(x, NQ);
         let uu = [u[0], u[1]];

@@ -1,0 +1,198 @@
+//! The solvers' runtime-sized path (`Dyn` dimensions) against oracles: the Riccati solution of
+//! LQR problems, and the fixed-size path itself, bit for bit, on the LQR and on the hopper.
+
+use ihmpc::ddp::{ControlLimits, Ddp, DdpOptions, WarmStart};
+use ihmpc::model::{Const, Dyn, NoTerminalCost, RuntimeSized, Vector, VectorOf};
+use ihmpc_paper::systems::hopper::{self, Hopper, HopperCost};
+use ihmpc_paper::systems::lqr::Lqr;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+
+fn random_vec<const N: usize>(rng: &mut rand::rngs::StdRng, scale: f64) -> Vector<N> {
+    Vector::<N>::from_fn(|_, _| {
+        let v: f64 = StandardNormal.sample(rng);
+        v * scale
+    })
+}
+
+fn dynamic<const N: usize>(v: &Vector<N>) -> VectorOf<Dyn> {
+    VectorOf::<Dyn>::from_column_slice(v.as_slice())
+}
+
+fn options<U: ihmpc::model::Dim>(second_order: bool, max_iterations: usize) -> DdpOptions<U>
+where
+    ihmpc::model::DefaultAllocator: ihmpc::model::Allocator<U>,
+{
+    DdpOptions {
+        second_order,
+        max_iterations,
+        ..DdpOptions::default()
+    }
+}
+
+/// One DDP iteration on an LQR problem through `Dyn` sizes is the Riccati solution, and gives
+/// the bits of the fixed-size workspace.
+fn lqr_runtime<const NX: usize, const NU: usize>(seed: u64, horizon: usize, second_order: bool) {
+    let sys = Lqr::<NX, NU>::random_stable(seed);
+    let dyn_sys = RuntimeSized::<_, NX, NU>::new(sys.clone());
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed + 1000);
+    let x0 = random_vec::<NX>(&mut rng, 1.0);
+    let init: Vec<Vector<NU>> = (0..horizon).map(|_| random_vec::<NU>(&mut rng, 5.0)).collect();
+    let mut fixed = Ddp::<Const<NX>, Const<NU>>::new(horizon, options(second_order, 1)).unwrap();
+    let sf = fixed
+        .solve(&sys, &sys, &sys, &x0, WarmStart::Controls(&init))
+        .unwrap();
+    let mut runtime = Ddp::with_dims(Dyn(NX), Dyn(NU), horizon, options(second_order, 1)).unwrap();
+    let init_dyn: Vec<VectorOf<Dyn>> = init.iter().map(dynamic).collect();
+    let sr = runtime
+        .solve(
+            &dyn_sys,
+            &dyn_sys,
+            &dyn_sys,
+            &dynamic(&x0),
+            WarmStart::Controls(&init_dyn),
+        )
+        .unwrap();
+    assert_eq!(sr.accepted, 1);
+    let reference = sys.riccati_controls(&x0, horizon);
+    let scale = reference.iter().map(|u| u.amax()).fold(1.0, f64::max);
+    let err = runtime
+        .controls()
+        .iter()
+        .zip(&reference)
+        .map(|(a, b)| (a - dynamic(b)).amax())
+        .fold(0.0, f64::max);
+    assert!(
+        err <= 1e-9 * scale,
+        "NX={NX} NU={NU} second_order={second_order}: max control error {err:e}"
+    );
+    assert_eq!(sr.cost.to_bits(), sf.cost.to_bits());
+    for (a, b) in runtime.controls().iter().zip(fixed.controls()) {
+        assert_eq!(a.as_slice(), b.as_slice());
+    }
+    for (a, b) in runtime.gains().iter().zip(fixed.gains()) {
+        assert_eq!(a.as_slice(), b.as_slice());
+    }
+    for (a, b) in runtime.value_hessians().iter().zip(fixed.value_hessians()) {
+        assert_eq!(a.as_slice(), b.as_slice());
+    }
+}
+
+#[test]
+fn runtime_sized_lqr_equals_riccati_and_the_fixed_size_bits() {
+    for second_order in [true, false] {
+        lqr_runtime::<2, 1>(1, 50, second_order);
+        lqr_runtime::<12, 3>(3, 100, second_order);
+        lqr_runtime::<6, 6>(4, 30, second_order);
+    }
+}
+
+#[test]
+fn runtime_sized_workspace_refuses_wrong_sizes_with_the_field_named() {
+    let sys = RuntimeSized::<_, 4, 2>::new(Lqr::<4, 2>::random_stable(2));
+    let mut ddp = Ddp::with_dims(Dyn(4), Dyn(2), 10, DdpOptions::default()).unwrap();
+    let err = ddp
+        .solve(
+            &sys,
+            &sys,
+            &NoTerminalCost,
+            &VectorOf::<Dyn>::zeros(3),
+            WarmStart::Current,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("initial state x0") && err.contains("expected 4, got 3"),
+        "{err}"
+    );
+    let bad = vec![VectorOf::<Dyn>::zeros(1); 10];
+    let err = ddp
+        .solve(
+            &sys,
+            &sys,
+            &NoTerminalCost,
+            &VectorOf::<Dyn>::zeros(4),
+            WarmStart::Controls(&bad),
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("warm start controls"), "{err}");
+    let mut small = Ddp::with_dims(Dyn(3), Dyn(2), 10, DdpOptions::default()).unwrap();
+    let err = small
+        .solve(
+            &sys,
+            &sys,
+            &NoTerminalCost,
+            &VectorOf::<Dyn>::zeros(3),
+            WarmStart::Current,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("dynamics") && err.contains("4 states"), "{err}");
+    assert!(Ddp::<Dyn, Dyn>::with_dims(Dyn(0), Dyn(2), 10, DdpOptions::default()).is_err());
+    let limits = ControlLimits::new(VectorOf::<Dyn>::zeros(3), VectorOf::<Dyn>::zeros(3)).unwrap();
+    let options = DdpOptions {
+        limits: Some(limits),
+        ..DdpOptions::default()
+    };
+    let err = Ddp::with_dims(Dyn(4), Dyn(2), 10, options)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("control_limits"), "{err}");
+}
+
+/// Plain MPC on the hopper (its own plant, torque limits through the box QP, full DDP) gives
+/// the same bits through both kinds of sizes over 2 s of closed loop.
+#[test]
+fn runtime_sized_hopper_mpc_gives_the_fixed_size_bits() {
+    let plant = Hopper::paper();
+    let task = HopperCost::paper(&plant);
+    let horizon = 10;
+    let limit = 200.0;
+    let fixed_opts = DdpOptions {
+        limits: Some(ControlLimits::new(Vector::repeat(-limit), Vector::repeat(limit)).unwrap()),
+        ..options(true, 2)
+    };
+    let dyn_opts = DdpOptions {
+        limits: Some(
+            ControlLimits::new(
+                VectorOf::<Dyn>::repeat(2, -limit),
+                VectorOf::<Dyn>::repeat(2, limit),
+            )
+            .unwrap(),
+        ),
+        ..options(true, 2)
+    };
+    let mut fixed = Ddp::<Const<{ hopper::NX }>, Const<{ hopper::NU }>>::new(horizon, fixed_opts).unwrap();
+    let mut runtime = Ddp::with_dims(Dyn(hopper::NX), Dyn(hopper::NU), horizon, dyn_opts).unwrap();
+    let dyn_plant = RuntimeSized::<_, { hopper::NX }, { hopper::NU }>::new(&plant);
+    let dyn_task = RuntimeSized::<_, { hopper::NX }, { hopper::NU }>::new(&task);
+    // Standing and barely tilted.
+    let mut x = Vector::<{ hopper::NX }>::from_column_slice(&[
+        -0.113234, 0.07, -0.036035, -0.00987, 0.046947, 0.0, 0.0, 0.0, 0.0, 0.0,
+    ]);
+    let mut xd = dynamic(&x);
+    let zeros_f = vec![Vector::<{ hopper::NU }>::zeros(); horizon];
+    let zeros_d = vec![VectorOf::<Dyn>::zeros(hopper::NU); horizon];
+    for step in 0..100 {
+        let (wf, wd) = if step == 0 {
+            (WarmStart::Controls(&zeros_f), WarmStart::Controls(&zeros_d))
+        } else {
+            (WarmStart::Current, WarmStart::Current)
+        };
+        let sf = fixed.solve(&plant, &task, &NoTerminalCost, &x, wf).unwrap();
+        let sd = runtime
+            .solve(&dyn_plant, &dyn_task, &NoTerminalCost, &xd, wd)
+            .unwrap();
+        assert_eq!(sf.cost.to_bits(), sd.cost.to_bits(), "step {step}");
+        assert_eq!(sf.iterations, sd.iterations);
+        let u = fixed.controls()[0];
+        let ud = runtime.controls()[0].clone();
+        assert_eq!(u.as_slice(), ud.as_slice(), "step {step}");
+        x = ihmpc::model::Dynamics::step(&plant, &x, &u);
+        xd = ihmpc::model::Dynamics::step(&dyn_plant, &xd, &ud);
+        assert_eq!(x.as_slice(), xd.as_slice(), "step {step}");
+        fixed.shift(&u);
+        runtime.shift(&ud);
+    }
+}
