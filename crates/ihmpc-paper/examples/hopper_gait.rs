@@ -357,7 +357,7 @@ fn main() -> anyhow::Result<()> {
 }
 
 struct PhaseTerminal<'a> {
-    value: &'a ihmpc::value::ValueModel<10, 2>,
+    value: &'a ihmpc::value::ValueModel<Const<10>, Const<2>>,
     i: usize,
 }
 
@@ -377,8 +377,8 @@ impl ihmpc::model::TerminalCost<Const<10>> for PhaseTerminal<'_> {
 /// the nearest cycle point.
 fn phase_terminal_mpc(
     gait: &hopper::GaitStage,
-    value: &ihmpc::value::ValueModel<10, 2>,
-    opts: &IhmpcOptions<2>,
+    value: &ihmpc::value::ValueModel<Const<10>, Const<2>>,
+    opts: &IhmpcOptions<Const<2>>,
     steps: usize,
 ) -> anyhow::Result<()> {
     let n = gait.cycle.len();
@@ -430,7 +430,7 @@ fn print_fit(name: &str, fit: &hopper::ValueStage) {
     );
 }
 
-fn table(h: &ihmpc_paper::systems::hopper::Hopper, c: &ihmpc::cycle::LimitCycle<10, 2>) {
+fn table(h: &ihmpc_paper::systems::hopper::Hopper, c: &ihmpc::cycle::LimitCycle<Const<10>, Const<2>>) {
     let flags = hopper::contact_flags(h, c);
     for (i, flag) in flags.iter().enumerate() {
         let x = &c.states[i];

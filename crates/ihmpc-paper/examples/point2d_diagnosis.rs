@@ -73,7 +73,7 @@ fn bands(ok: &[bool], dist: &[f64], edges: &[f64]) -> String {
 }
 
 /// Largest entry of the gradient and Hessian differences of two model sets.
-fn model_difference(a: &ValueModel<2, 1>, b: &ValueModel<2, 1>) -> (f64, f64) {
+fn model_difference(a: &ValueModel<Const<2>, Const<1>>, b: &ValueModel<Const<2>, Const<1>>) -> (f64, f64) {
     (0..a.len()).fold((0.0f64, 0.0f64), |(g, h), i| {
         (
             g.max((a.vx[i] - b.vx[i]).amax()),
@@ -84,8 +84,8 @@ fn model_difference(a: &ValueModel<2, 1>, b: &ValueModel<2, 1>) -> (f64, f64) {
 
 fn value_fits(
     p: &Point2d,
-    cycle: &ihmpc::cycle::LimitCycle<2, 1>,
-    ls: &ValueModel<2, 1>,
+    cycle: &ihmpc::cycle::LimitCycle<Const<2>, Const<1>>,
+    ls: &ValueModel<Const<2>, Const<1>>,
 ) -> anyhow::Result<()> {
     let convex = ValueFitOptions {
         convexify_cost: true,
@@ -170,7 +170,7 @@ fn main() -> anyhow::Result<()> {
         model = value::backward_integration(&p, &p, &cycle, &convex)?.0;
         println!("planning with the convexified backward-integration models");
     }
-    let model: &ValueModel<2, 1> = &model;
+    let model: &ValueModel<Const<2>, Const<1>> = &model;
     let weights = model.default_weights();
     let tol = point2d::AGREEMENT_FRACTION * p.control_range();
     let start_dist: Vec<f64> = point2d::distance_from_cycle(&grid, &cycle.states)?;

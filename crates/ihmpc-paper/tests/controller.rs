@@ -2,6 +2,7 @@
 //! terminal cost, the finite-horizon plan's first control is the infinite-horizon optimal
 //! control, for any horizon. For LQR that is `u = -K x` with `K` from the Riccati equation.
 
+use ihmpc::model::Const;
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::cycle::{InverseDynamicsOptions, LimitCycle, Ring};
 use ihmpc::model::{Dynamics, Vector};
@@ -9,12 +10,12 @@ use ihmpc::value::{self, ValueFitOptions};
 use ihmpc_paper::systems::lqr::Lqr;
 
 /// A "cycle" of `n` points resting at the equilibrium of an LQR problem.
-fn rest_cycle<const NX: usize, const NU: usize>(sys: &Lqr<NX, NU>, n: usize) -> LimitCycle<NX, NU> {
+fn rest_cycle<const NX: usize, const NU: usize>(sys: &Lqr<NX, NU>, n: usize) -> LimitCycle<Const<NX>, Const<NU>> {
     let ring = Ring::periodic(vec![Vector::<NX>::zeros(); n]);
     LimitCycle::evaluate(sys, sys, &ring, &InverseDynamicsOptions::default()).unwrap()
 }
 
-fn equilibrium_value(sys: &Lqr<4, 2>) -> ihmpc::value::ValueModel<4, 2> {
+fn equilibrium_value(sys: &Lqr<4, 2>) -> ihmpc::value::ValueModel<Const<4>, Const<2>> {
     let ring = rest_cycle::<4, 2>(sys, 5);
     let options = ValueFitOptions {
         rounds: 5000,

@@ -607,12 +607,12 @@ fn period_sweep_finds_the_natural_period() {
 fn cycle_file_round_trip_and_bad_files() {
     let p = ring_problem();
     let init = Ring::periodic(ellipse(30, 1.1, 0.8));
-    let cyc: LimitCycle<2, 1> =
+    let cyc: LimitCycle<Const<2>, Const<1>> =
         LimitCycle::evaluate(&p, &p, &init, &InverseDynamicsOptions::default()).unwrap();
     let dir = std::env::temp_dir().join(format!("ihmpc-cycle-test-{}", std::process::id()));
     let path = dir.join("cycle.json");
     cyc.write_json(&path).unwrap();
-    let back = LimitCycle::<2, 1>::read_json(&path).unwrap();
+    let back = LimitCycle::<Const<2>, Const<1>>::read_json(&path).unwrap();
     assert_eq!(back.len(), cyc.len());
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-15 * a.abs().max(1.0);
     for i in 0..cyc.len() {
@@ -623,15 +623,15 @@ fn cycle_file_round_trip_and_bad_files() {
     assert!(close(back.average_cost, cyc.average_cost));
     // Wrong state dimension.
     let text = std::fs::read_to_string(&path).unwrap();
-    assert!(LimitCycle::<3, 1>::from_json(&text).is_err());
+    assert!(LimitCycle::<Const<3>, Const<1>>::from_json(&text).is_err());
     // Inconsistent lengths.
     let mut short = cyc.clone();
     short.controls.pop();
-    let err = LimitCycle::<2, 1>::from_json(&serde_json::to_string(&short).unwrap()).unwrap_err();
+    let err = LimitCycle::<Const<2>, Const<1>>::from_json(&serde_json::to_string(&short).unwrap()).unwrap_err();
     assert!(err.to_string().contains("controls"), "{err}");
     // Not JSON.
     std::fs::write(&path, "{ states: ").unwrap();
-    assert!(LimitCycle::<2, 1>::read_json(&path).is_err());
+    assert!(LimitCycle::<Const<2>, Const<1>>::read_json(&path).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

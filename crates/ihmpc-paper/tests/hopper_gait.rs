@@ -10,7 +10,7 @@ mod common;
 use common::{fit, gait};
 
 /// `max_i |x(i+1) - f(x(i), u(i))|`, recomputed by stepping the plant.
-fn plant_residual(g: &GaitStage, cycle: &ihmpc::cycle::LimitCycle<10, 2>) -> f64 {
+fn plant_residual(g: &GaitStage, cycle: &ihmpc::cycle::LimitCycle<ihmpc::model::Const<10>, ihmpc::model::Const<2>>) -> f64 {
     (0..cycle.len())
         .map(|i| (cycle.successor(i) - g.hopper.step(&cycle.states[i], &cycle.controls[i])).norm())
         .fold(0.0, f64::max)
@@ -309,7 +309,7 @@ fn ihmpc_with_the_scaled_terminal_keeps_the_gait() {
         *v += 0.01 * ((k as f64 * 1.7).sin());
     }
     let steps = 280;
-    let run = |opts: IhmpcOptions<2>| {
+    let run = |opts: IhmpcOptions<ihmpc::model::Const<2>>| {
         hopper::run_ihmpc(
             g.hopper.clone(),
             &g.hopper,

@@ -253,3 +253,99 @@ fn the_model_error_criterion_widens_the_speed_band_and_rejudges_an_outcome() {
     let e = other.rejudge(&o).err().unwrap().to_string();
     assert!(e.contains("window_steps"), "{e}");
 }
+
+/// The same hopper with its sizes given at run time (`Dyn`, through [`RuntimeSized`]): the
+/// value fit of §VI and 10 s of IHMPC in closed loop from a perturbed start with a push give
+/// the fixed-size bits.
+#[test]
+fn runtime_sized_hopper_gives_the_fixed_size_fit_and_closed_loop_bits() {
+    use ihmpc::controller::closed_loop;
+    use ihmpc::controller::{Ihmpc, IhmpcOptions};
+    use ihmpc::cycle::LimitCycle;
+    use ihmpc::ddp::{ControlLimits, DdpOptions};
+    use ihmpc::model::{Dyn, RuntimeSized, VectorOf};
+    use ihmpc::value;
+    let g = gait();
+    let d = |v: &Vector<NX>| VectorOf::<Dyn>::from_column_slice(v.as_slice());
+    let du = |v: &Vector<NU>| VectorOf::<Dyn>::from_column_slice(v.as_slice());
+    let cycle = LimitCycle::<Dyn, Dyn> {
+        states: g.cycle.states.iter().map(d).collect(),
+        controls: g.cycle.controls.iter().map(du).collect(),
+        shift: d(&g.cycle.shift),
+        costs: g.cycle.costs.clone(),
+        residuals: g.cycle.residuals.iter().map(d).collect(),
+        average_cost: g.cycle.average_cost,
+        max_dynamics_residual: g.cycle.max_dynamics_residual,
+    };
+    let model = RuntimeSized::<_, NX, NU>::new(&g.hopper);
+    let cost = RuntimeSized::<_, NX, NU>::new(&g.cost);
+    let options = hopper::value_options(false);
+    let (init, _) = value::backward_integration(&model, &cost, &cycle, &options).unwrap();
+    let (fitted, _) = value::least_squares(&model, &cost, &cycle, Some(&init), &options).unwrap();
+    let fixed = &fit().value;
+    assert_eq!(fitted.v, fixed.v);
+    for i in 0..fixed.len() {
+        assert_eq!(fitted.vx[i].as_slice(), fixed.vx[i].as_slice(), "V_x at {i}");
+        assert_eq!(fitted.vxx[i].as_slice(), fixed.vxx[i].as_slice(), "V_xx at {i}");
+        assert_eq!(fitted.gains[i].as_slice(), fixed.gains[i].as_slice(), "K at {i}");
+    }
+
+    let mut fixed_planner = offline().planner(Controller::Ihmpc, 10).unwrap();
+    let f = trials::planner_options(Controller::Ihmpc, 10);
+    let limit = g.hopper.config().torque_limit.value().expect("a torque limit");
+    let dyn_options = IhmpcOptions::<Dyn> {
+        horizon: f.horizon,
+        ddp: DdpOptions {
+            second_order: f.ddp.second_order,
+            max_iterations: f.ddp.max_iterations,
+            max_seconds: f.ddp.max_seconds,
+            tolerance: f.ddp.tolerance,
+            mu_init: f.ddp.mu_init,
+            mu_min: f.ddp.mu_min,
+            mu_max: f.ddp.mu_max,
+            mu_factor: f.ddp.mu_factor,
+            alphas: f.ddp.alphas.clone(),
+            accept_ratio: f.ddp.accept_ratio,
+            limits: Some(
+                ControlLimits::new(VectorOf::<Dyn>::repeat(NU, -limit), VectorOf::<Dyn>::repeat(NU, limit)).unwrap(),
+            ),
+        },
+        terminal: f.terminal,
+        terminal_hessian_scale: f.terminal_hessian_scale,
+        restart_every_step: true,
+    };
+    let mut dyn_planner = Ihmpc::new(model, cost, fitted, dyn_options).unwrap();
+    let mut start = g.cycle.states[7];
+    start[5] += 0.4;
+    start[9] -= 1.5;
+    let steps = 500;
+    let fixed_run = trials::simulate(
+        &mut fixed_planner,
+        &g.hopper,
+        &start,
+        steps,
+        &[Push {
+            step: 150,
+            dv: [0.5, 0.2],
+        }],
+    )
+    .unwrap();
+    let push = |t: usize, x: &mut VectorOf<Dyn>| {
+        if t == 150 {
+            x[5] += 0.5;
+            x[6] += 0.2;
+        }
+        t == 150
+    };
+    let diverged = |x: &VectorOf<Dyn>| trials::diverged(&Vector::<NX>::from_column_slice(x.as_slice()));
+    let dyn_run = closed_loop::run(&mut dyn_planner, &model, &d(&start), steps, push, diverged).unwrap();
+    assert_eq!(fixed_run.diverged_at, None);
+    assert_eq!(dyn_run.states.len(), steps + 1);
+    for (t, (a, b)) in fixed_run.states.iter().zip(&dyn_run.states).enumerate() {
+        assert_eq!(a.as_slice(), b.as_slice(), "state at step {t}");
+    }
+    for (a, b) in fixed_run.controls.iter().zip(&dyn_run.controls) {
+        assert_eq!(a.as_slice(), b.as_slice());
+    }
+    assert_eq!(fixed_run.iterations, dyn_run.iterations);
+}

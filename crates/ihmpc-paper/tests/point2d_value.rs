@@ -2,6 +2,7 @@
 //! models satisfy the backward step, and they satisfy the average-cost Bellman equation (7)
 //! near the cycle to third order in the distance from it.
 
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::{self, ValueFitOptions, ValueModel};
 use ihmpc_paper::experiments::point2d::{Point2dConfig, closed_loop_radius, run_cycle, run_value};
@@ -9,7 +10,7 @@ use ihmpc_paper::experiments::point2d::{Point2dConfig, closed_loop_radius, run_c
 /// `min_u [l(x,u) + model_{i+1}(f(x,u))]` by Newton's method on the scalar control.
 fn bellman_rhs(
     p: &ihmpc_paper::systems::point2d::Point2d,
-    m: &ValueModel<2, 1>,
+    m: &ValueModel<Const<2>, Const<1>>,
     i: usize,
     x: &Vector<2>,
 ) -> f64 {

@@ -26,6 +26,7 @@
 //! Every answer that took the session says for how long, at most, it held it at a time:
 //! `Server-Timing: hold;dur=MILLISECONDS`.
 
+use ihmpc::model::Const;
 use super::http::{self, Hosts, Request, Response};
 use ihmpc::controller::Ihmpc;
 use ihmpc::controller::closed_loop;
@@ -186,10 +187,10 @@ pub struct Snapshot {
 /// [`Offline::planner`]).
 fn planner(
     gait: &GaitStage,
-    value: &ValueModel<NX, NU>,
+    value: &ValueModel<Const<NX>, Const<NU>>,
     options: &LiveOptions,
     controller: Controller,
-) -> Result<Ihmpc<Hopper, HopperCost, NX, NU>> {
+) -> Result<Ihmpc<Hopper, HopperCost, Const<NX>, Const<NU>>> {
     let offline = Offline {
         gait,
         value,
@@ -201,12 +202,12 @@ fn planner(
 /// One live session: the offline results, the plant, the planner and the plant's state.
 pub struct HopperLive {
     gait: GaitStage,
-    value: ValueModel<NX, NU>,
+    value: ValueModel<Const<NX>, Const<NU>>,
     options: LiveOptions,
     plant: Hopper,
     plant_cost: HopperCost,
     controller: Controller,
-    planner: Ihmpc<Hopper, HopperCost, NX, NU>,
+    planner: Ihmpc<Hopper, HopperCost, Const<NX>, Const<NU>>,
     x: Vector<NX>,
     step: usize,
     u: Vector<NU>,

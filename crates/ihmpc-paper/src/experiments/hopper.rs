@@ -460,7 +460,7 @@ pub const CONTACT_FRACTION: f64 = 0.05;
 
 /// Per-step contact flags of a cycle: the plant stepped with the cycle's controls from each
 /// ring state, normal ground impulse above [`CONTACT_FRACTION`] `m g h`.
-pub fn contact_flags(hopper: &Hopper, cycle: &LimitCycle<NX, NU>) -> Vec<bool> {
+pub fn contact_flags(hopper: &Hopper, cycle: &LimitCycle<Const<NX>, Const<NU>>) -> Vec<bool> {
     let c = hopper.config();
     let threshold = CONTACT_FRACTION * hopper.total_mass() * c.gravity * c.time_step;
     cycle
@@ -475,7 +475,7 @@ pub fn contact_flags(hopper: &Hopper, cycle: &LimitCycle<NX, NU>) -> Vec<bool> {
 }
 
 /// The summary numbers of `cycle` on `hopper`.
-pub fn summarize(hopper: &Hopper, cycle: &LimitCycle<NX, NU>) -> GaitSummary {
+pub fn summarize(hopper: &Hopper, cycle: &LimitCycle<Const<NX>, Const<NU>>) -> GaitSummary {
     let n = cycle.len();
     let flags = contact_flags(hopper, cycle);
     let contact = flags.iter().filter(|&&f| f).count();
@@ -531,9 +531,9 @@ pub struct GaitStage {
     /// The initial ring.
     pub initial: Ring<NX>,
     /// The limit cycle (after the release of the shift, if any).
-    pub cycle: LimitCycle<NX, NU>,
+    pub cycle: LimitCycle<Const<NX>, Const<NU>>,
     /// The cycle at the end of the fixed-shift continuation (mean speed [`GaitConfig::speed`]).
-    pub fixed_speed_cycle: LimitCycle<NX, NU>,
+    pub fixed_speed_cycle: LimitCycle<Const<NX>, Const<NU>>,
     /// Summary numbers of the fixed-speed cycle.
     pub fixed_speed_summary: GaitSummary,
     /// The optimiser's report, stage by stage: the fixed-speed continuation, then the release
@@ -663,7 +663,7 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
                 |_, _| true,
             )
         };
-        let speed_of = |c: &LimitCycle<NX, NU>| c.shift[HORIZONTAL] / (c.len() as f64 * h);
+        let speed_of = |c: &LimitCycle<Const<NX>, Const<NU>>| c.shift[HORIZONTAL] / (c.len() as f64 * h);
         let mut v = config.target_speed;
         let (mut best, mut r2) = release(&mut hopper, v, report.seconds)?;
         let mut spent = report.seconds + r2.seconds;
@@ -779,7 +779,7 @@ pub struct TrackingReport {
 pub fn track_cycle<D: Dynamics<Const<NX>, Const<NU>>>(
     plant: &D,
     com: &Hopper,
-    value: &ValueModel<NX, NU>,
+    value: &ValueModel<Const<NX>, Const<NU>>,
     cycles: usize,
     tracking: Tracking,
 ) -> Result<TrackingReport> {
@@ -830,7 +830,7 @@ pub fn track_cycle<D: Dynamics<Const<NX>, Const<NU>>>(
 #[derive(Clone, Debug)]
 pub struct ValueStage {
     /// The least-squares models (§VI-B), initialised from the backward integration.
-    pub value: ValueModel<NX, NU>,
+    pub value: ValueModel<Const<NX>, Const<NU>>,
     /// The backward integration's fit (§VI, several rounds of eq. 4).
     pub backward: FitReport,
     /// The least-squares fit.
@@ -858,7 +858,7 @@ pub fn value_options(second_order: bool) -> ValueFitOptions {
 pub fn fit_value<D, C>(
     dynamics: &D,
     cost: &C,
-    cycle: &LimitCycle<NX, NU>,
+    cycle: &LimitCycle<Const<NX>, Const<NU>>,
     options: &ValueFitOptions,
 ) -> Result<ValueStage>
 where
@@ -895,7 +895,7 @@ pub const TERMINAL_HESSIAN_SCALE: f64 = 100.0;
 /// cheapest of the shifted plan and the two cold-start guesses
 /// ([`IhmpcOptions::restart_every_step`]: without it 16-22 of 30 recovery starts hop again
 /// instead of 30, docs/hopper-ihmpc.md).
-pub fn ihmpc_options(horizon: usize) -> IhmpcOptions<NU> {
+pub fn ihmpc_options(horizon: usize) -> IhmpcOptions<Const<NU>> {
     let mut o = IhmpcOptions::paper(horizon);
     o.ddp.max_iterations = 1;
     o.ddp.second_order = false;
@@ -931,8 +931,8 @@ pub fn run_ihmpc<D, P>(
     model: D,
     plant: &P,
     cost: &HopperCost,
-    value: ValueModel<NX, NU>,
-    options: IhmpcOptions<NU>,
+    value: ValueModel<Const<NX>, Const<NU>>,
+    options: IhmpcOptions<Const<NU>>,
     start: &Vector<NX>,
     steps: usize,
 ) -> Result<(MpcReport, Vec<Vector<NX>>)>
@@ -980,7 +980,7 @@ where
 /// the fitted value models (iLQR coefficients, eq. 11 without the tensor terms): zero at every
 /// point when the cycle's controls are optimal for the value models, which is the condition for
 /// IHMPC started on the cycle to stay on it. Returns `max_i |k(i)|` and `max_i |Q_u(i)|`.
-pub fn cycle_stationarity<D, C>(dynamics: &D, cost: &C, value: &ValueModel<NX, NU>, mu: f64) -> (f64, f64)
+pub fn cycle_stationarity<D, C>(dynamics: &D, cost: &C, value: &ValueModel<Const<NX>, Const<NU>>, mu: f64) -> (f64, f64)
 where
     D: Dynamics<Const<NX>, Const<NU>>,
     C: RunningCost<Const<NX>, Const<NU>>,
@@ -1007,7 +1007,7 @@ where
 /// cycle is a saddle of the planning problem (§V), and IHMPC started on it leaves it.
 pub fn planner_curvature(
     gait: &GaitStage,
-    value: &ihmpc::value::ValueModel<10, 2>,
+    value: &ihmpc::value::ValueModel<Const<10>, Const<2>>,
     scale: f64,
     p: usize,
     hz: usize,

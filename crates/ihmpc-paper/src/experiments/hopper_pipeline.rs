@@ -18,6 +18,7 @@
 //! `model_error/`, `plain_mpc/`) with `trajectory.json`, `outcome.json` (runs only),
 //! `filmstrip.png`, `filmstrip.svg` and `animation.gif`.
 
+use ihmpc::model::Const;
 use super::hopper::{self as stages, GaitConfig, GaitStage, GaitSummary, ValueStage};
 use super::hopper_trials::{
     Controller, Criterion, Offline, Outcome, PushSchedule, RecoveryStart, StartDistribution, StartKind,
@@ -149,7 +150,7 @@ impl PipelineConfig {
     }
 
     /// The closed-loop settings of these experiments ([`Offline`]) around `gait` and `value`.
-    pub fn offline<'a>(&self, gait: &'a GaitStage, value: &'a ValueModel<NX, NU>) -> Offline<'a> {
+    pub fn offline<'a>(&self, gait: &'a GaitStage, value: &'a ValueModel<Const<NX>, Const<NU>>) -> Offline<'a> {
         Offline {
             gait,
             value,

@@ -41,7 +41,7 @@ pub enum Controller {
 /// The planner settings of the experiments: [`super::hopper::ihmpc_options`] (iLQR, at most 5
 /// iterations per step, terminal Hessians scaled, restarts from the cheapest guess) with no
 /// wall-clock budget, and no terminal cost for [`Controller::Mpc`] (everything else equal).
-pub fn planner_options(controller: Controller, horizon: usize) -> IhmpcOptions<NU> {
+pub fn planner_options(controller: Controller, horizon: usize) -> IhmpcOptions<Const<NU>> {
     let mut o = stages::ihmpc_options(horizon);
     o.ddp.max_seconds = None;
     if controller == Controller::Mpc {
@@ -63,7 +63,7 @@ pub struct Push {
 
 /// Everything recorded along one closed-loop run (the library's record; its
 /// [`Record::disturbed_at`] are the steps at which a push acted).
-pub type Run = Record<NX, NU>;
+pub type Run = Record<Const<NX>, Const<NU>>;
 
 /// Most simulated time of one run (s): an hour, 180,000 control steps of 20 ms (the
 /// experiments' runs last 10-30 s). [`run_steps`] refuses longer durations.
@@ -146,7 +146,7 @@ pub fn diverged(x: &Vector<NX>) -> bool {
 /// A plant state that turns non-finite, or a velocity beyond [`DIVERGED_SPEED`], ends the run
 /// (recorded in [`Run::diverged_at`]; the last state kept is the last good one).
 pub fn simulate<D, C, P>(
-    planner: &mut Ihmpc<D, C, NX, NU>,
+    planner: &mut Ihmpc<D, C, Const<NX>, Const<NU>>,
     plant: &P,
     start: &Vector<NX>,
     steps: usize,
@@ -356,7 +356,7 @@ fn median(values: &[f64]) -> f64 {
 pub fn judge(
     plant: &Hopper,
     cost: &HopperCost,
-    value: &ValueModel<NX, NU>,
+    value: &ValueModel<Const<NX>, Const<NU>>,
     run: &Run,
     criterion: &Criterion,
 ) -> Outcome {
@@ -638,7 +638,7 @@ pub struct Offline<'a> {
     /// The limit cycle and its model.
     pub gait: &'a GaitStage,
     /// The value models (§VI).
-    pub value: &'a ValueModel<NX, NU>,
+    pub value: &'a ValueModel<Const<NX>, Const<NU>>,
     /// [`IhmpcOptions::restart_every_step`] of the planners (the hopper's default: `true`).
     pub restart_every_step: bool,
 }
@@ -651,7 +651,7 @@ impl Offline<'_> {
         &self,
         controller: Controller,
         horizon: usize,
-    ) -> Result<Ihmpc<Hopper, HopperCost, NX, NU>> {
+    ) -> Result<Ihmpc<Hopper, HopperCost, Const<NX>, Const<NU>>> {
         let mut options = planner_options(controller, horizon);
         options.restart_every_step = self.restart_every_step;
         if let Some(t) = self.gait.hopper.config().torque_limit.value() {

@@ -206,7 +206,7 @@ pub struct CycleStage {
 
 /// Stage 2: the optimal `N`-step limit cycle by the penalty method of §III-B
 /// ([`ihmpc::cycle::optimize`]), started from the unit circle travelled once per period.
-pub fn run_cycle(config: &Point2dConfig) -> Result<(LimitCycle<2, 1>, CycleStage)> {
+pub fn run_cycle(config: &Point2dConfig) -> Result<(LimitCycle<Const<2>, Const<1>>, CycleStage)> {
     let t = Instant::now();
     let n = config.period_steps;
     let circle: Vec<Vector<2>> = (0..n)
@@ -245,7 +245,7 @@ pub fn run_cycle(config: &Point2dConfig) -> Result<(LimitCycle<2, 1>, CycleStage
 #[derive(Clone, Debug)]
 pub struct ValueStage {
     /// The quadratic models fitted by least squares (§VI-B), used by the policies.
-    pub model: ValueModel<2, 1>,
+    pub model: ValueModel<Const<2>, Const<1>>,
     /// Mismatch of the plain cyclic backward integration, or why it failed (it diverges on
     /// this problem from zero models).
     pub backward: std::result::Result<FitReport, String>,
@@ -260,7 +260,7 @@ pub struct ValueStage {
 
 /// Stage 3: the value function around the cycle, by cyclic backward integration and by least
 /// squares started from it (§VI).
-pub fn run_value(config: &Point2dConfig, cycle: &LimitCycle<2, 1>) -> Result<ValueStage> {
+pub fn run_value(config: &Point2dConfig, cycle: &LimitCycle<Const<2>, Const<1>>) -> Result<ValueStage> {
     let t = Instant::now();
     let exact = ValueFitOptions::default();
     // The ring cost is not convex inside the ring, so the plain backward integration of the
@@ -289,9 +289,9 @@ pub fn run_value(config: &Point2dConfig, cycle: &LimitCycle<2, 1>) -> Result<Val
 /// real-time budget).
 pub fn policy_planner(
     config: &Point2dConfig,
-    value: &ValueModel<2, 1>,
+    value: &ValueModel<Const<2>, Const<1>>,
     horizon: usize,
-) -> Result<Ihmpc<Point2d, Point2d, 2, 1>> {
+) -> Result<Ihmpc<Point2d, Point2d, Const<2>, Const<1>>> {
     let limits = ControlLimits::new(
         Vector::<1>::new(config.problem.u_min),
         Vector::<1>::new(config.problem.u_max),
@@ -314,7 +314,7 @@ pub fn policy_planner(
 pub fn ihmpc_policy_grid(
     config: &Point2dConfig,
     grid: &Grid2,
-    value: &ValueModel<2, 1>,
+    value: &ValueModel<Const<2>, Const<1>>,
     horizon: usize,
 ) -> Result<Vec<f64>> {
     // Validate once; workers then clone a planner that is known to build.
@@ -445,7 +445,7 @@ pub struct CycleSummary {
 /// Spectral radius of the closed-loop monodromy `prod_i (f_x(i) + f_u(i) K(i))` of the
 /// locally-linear feedback policy of `value` (Fig. 3B, eq. 12's gains) once around the cycle:
 /// below 1, the policy is a locally stable controller of the cycle.
-pub fn closed_loop_radius(model: &Point2d, value: &ValueModel<2, 1>) -> f64 {
+pub fn closed_loop_radius(model: &Point2d, value: &ValueModel<Const<2>, Const<1>>) -> f64 {
     let mut a = ihmpc::model::Matrix::<2, 2>::identity();
     for i in 0..value.len() {
         let lin = model.linearize(&value.states[i], &value.controls[i]);

@@ -10,38 +10,44 @@
 use super::Ihmpc;
 use crate::ddp::SolveSummary;
 use crate::error::{Error, Result};
-use crate::model::Const;
-use crate::model::{Dynamics, RunningCost, Vector};
+use crate::model::{Alloc, Allocator, DefaultAllocator, Dim, Dynamics, RunningCost, VectorOf};
 use std::time::Instant;
 
 /// A receding-horizon planner: [`Planner::plan`] improves the plan from the state `x` (one
 /// warm-started call), [`Planner::action`] is the current policy's control at any state.
-pub trait Planner<const NX: usize, const NU: usize> {
+pub trait Planner<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// One planning call from `x`; on error the previous plan is kept.
-    fn plan(&mut self, x: &Vector<NX>) -> Result<SolveSummary>;
+    fn plan(&mut self, x: &VectorOf<X>) -> Result<SolveSummary>;
     /// The current policy's control at `x`.
-    fn action(&self, x: &Vector<NX>) -> Vector<NU>;
+    fn action(&self, x: &VectorOf<X>) -> VectorOf<U>;
 }
 
-impl<D, C, const NX: usize, const NU: usize> Planner<NX, NU> for Ihmpc<D, C, NX, NU>
+impl<D, C, X: Dim, U: Dim> Planner<X, U> for Ihmpc<D, C, X, U>
 where
-    D: Dynamics<Const<NX>, Const<NU>>,
-    C: RunningCost<Const<NX>, Const<NU>>,
+    D: Dynamics<X, U>,
+    C: RunningCost<X, U>,
+    DefaultAllocator: Alloc<X, U>,
 {
-    fn plan(&mut self, x: &Vector<NX>) -> Result<SolveSummary> {
+    fn plan(&mut self, x: &VectorOf<X>) -> Result<SolveSummary> {
         Ihmpc::plan(self, x)
     }
 
-    fn action(&self, x: &Vector<NX>) -> Vector<NU> {
+    fn action(&self, x: &VectorOf<X>) -> VectorOf<U> {
         Ihmpc::action(self, x)
     }
 }
 
 /// What one plan-and-act gave.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Decision<const NU: usize> {
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decision<U: Dim>
+where
+    DefaultAllocator: Allocator<U>,
+{
     /// The control to apply.
-    pub control: Vector<NU>,
+    pub control: VectorOf<U>,
     /// Wall-clock seconds of the planning call.
     pub plan_seconds: f64,
     /// Solver iterations of the call (0 if it failed).
@@ -51,9 +57,10 @@ pub struct Decision<const NU: usize> {
 }
 
 /// Plan from `x` and take the policy's control there.
-pub fn decide<P, const NX: usize, const NU: usize>(planner: &mut P, x: &Vector<NX>) -> Decision<NU>
+pub fn decide<P, X: Dim, U: Dim>(planner: &mut P, x: &VectorOf<X>) -> Decision<U>
 where
-    P: Planner<NX, NU> + ?Sized,
+    P: Planner<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     let clock = Instant::now();
     let (iterations, failed) = match planner.plan(x) {
@@ -70,13 +77,16 @@ where
 }
 
 /// Everything recorded along one closed-loop run.
-#[derive(Clone, Debug, Default)]
-pub struct Record<const NX: usize, const NU: usize> {
+#[derive(Clone, Debug)]
+pub struct Record<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Plant states, `steps + 1` of them unless the run diverged (after a disturbance:
     /// `states[t]` is the state the planner saw at step `t`).
-    pub states: Vec<Vector<NX>>,
+    pub states: Vec<VectorOf<X>>,
     /// The controls applied.
-    pub controls: Vec<Vector<NU>>,
+    pub controls: Vec<VectorOf<U>>,
     /// Wall-clock seconds of each planning call.
     pub plan_seconds: Vec<f64>,
     /// Solver iterations of each planning call (0 for a failed call).
@@ -91,21 +101,39 @@ pub struct Record<const NX: usize, const NU: usize> {
     pub disturbed_at: Vec<usize>,
 }
 
+impl<X: Dim, U: Dim> Default for Record<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    fn default() -> Self {
+        Record {
+            states: Vec::new(),
+            controls: Vec::new(),
+            plan_seconds: Vec::new(),
+            iterations: Vec::new(),
+            failed_plans: 0,
+            diverged_at: None,
+            disturbed_at: Vec::new(),
+        }
+    }
+}
+
 /// Drive `plant` from `start` for `steps` control steps with `planner` ([`decide`] at every
 /// step). Before each step `t`, `disturb(t, &mut x)` may change the state and says whether it
 /// did (pushes); a plant state for which `diverged` holds ends the run
 /// ([`Record::diverged_at`]).
-pub fn run<P, D, const NX: usize, const NU: usize>(
+pub fn run<P, D, X: Dim, U: Dim>(
     planner: &mut P,
     plant: &D,
-    start: &Vector<NX>,
+    start: &VectorOf<X>,
     steps: usize,
-    mut disturb: impl FnMut(usize, &mut Vector<NX>) -> bool,
-    diverged: impl Fn(&Vector<NX>) -> bool,
-) -> Result<Record<NX, NU>>
+    mut disturb: impl FnMut(usize, &mut VectorOf<X>) -> bool,
+    diverged: impl Fn(&VectorOf<X>) -> bool,
+) -> Result<Record<X, U>>
 where
-    P: Planner<NX, NU> + ?Sized,
-    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+    P: Planner<X, U> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     if steps == 0 {
         return Err(Error::invalid("steps", "must be at least 1"));
@@ -120,18 +148,18 @@ where
         iterations: Vec::with_capacity(steps),
         ..Record::default()
     };
-    let mut x = *start;
+    let mut x = start.clone();
     for t in 0..steps {
         if disturb(t, &mut x) {
             rec.disturbed_at.push(t);
         }
-        rec.states.push(x);
+        rec.states.push(x.clone());
         let d = decide(planner, &x);
         rec.plan_seconds.push(d.plan_seconds);
         rec.iterations.push(d.iterations);
         rec.failed_plans += usize::from(d.failed);
-        rec.controls.push(d.control);
         x = plant.step(&x, &d.control);
+        rec.controls.push(d.control);
         if diverged(&x) {
             rec.diverged_at = Some(t + 1);
             return Ok(rec);
@@ -144,11 +172,12 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{Const, Vector};
 
     /// A planner that always asks `u = -x` and fails every third call.
     struct Gain(usize);
 
-    impl Planner<1, 1> for Gain {
+    impl Planner<Const<1>, Const<1>> for Gain {
         fn plan(&mut self, _x: &Vector<1>) -> Result<SolveSummary> {
             self.0 += 1;
             if self.0.is_multiple_of(3) {

@@ -33,42 +33,55 @@ pub mod closed_loop;
 
 use crate::ddp::{Ddp, DdpOptions, SolveSummary, WarmStart};
 use crate::error::{Error, Result};
-use crate::model::Const;
-use crate::model::{Dynamics, Matrix, NoTerminalCost, RunningCost, TerminalCost, Vector};
+use crate::model::{
+    Alloc, Allocator, DefaultAllocator, Dim, Dynamics, MatrixOf, NoTerminalCost, RunningCost, TerminalCost,
+    VectorOf, zeros,
+};
 use crate::value::ValueModel;
 
 /// The terminal cost of IHMPC: the value model of the nearest cycle point.
 #[derive(Clone, Copy, Debug)]
-pub struct CycleTerminal<'a, const NX: usize, const NU: usize> {
+pub struct CycleTerminal<'a, X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// The quadratic models around the cycle.
-    pub value: &'a ValueModel<NX, NU>,
+    pub value: &'a ValueModel<X, U>,
     /// Metric weights of the nearest-point search.
-    pub weights: &'a Vector<NX>,
+    pub weights: &'a VectorOf<X>,
     /// Factor applied to the Hessians `V~xx(i)` ([`IhmpcOptions::terminal_hessian_scale`]).
     pub hessian_scale: f64,
 }
 
-impl<const NX: usize, const NU: usize> CycleTerminal<'_, NX, NU> {
+impl<X: Dim, U: Dim> CycleTerminal<'_, X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Value, gradient and Hessian at `x` of the model of the nearest cycle point `i*`, with the
     /// Hessian scaled: `v~(i*) + dx^T V~x(i*) + s/2 dx^T V~xx(i*) dx`.
-    fn model(&self, x: &Vector<NX>) -> (f64, Vector<NX>, Matrix<NX, NX>) {
+    fn model(&self, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
         let i = self.value.nearest(x, self.weights);
         let d = self.value.delta(i, x);
-        let h = self.value.vxx[i] * self.hessian_scale;
-        let hd = h * d;
+        let h = &self.value.vxx[i] * self.hessian_scale;
+        let hd = &h * &d;
         (
             self.value.v[i] + d.dot(&self.value.vx[i]) + 0.5 * d.dot(&hd),
-            self.value.vx[i] + hd,
+            &self.value.vx[i] + hd,
             h,
         )
     }
 }
 
-impl<const NX: usize, const NU: usize> TerminalCost<Const<NX>> for CycleTerminal<'_, NX, NU> {
-    fn cost(&self, x: &Vector<NX>) -> f64 {
+/// For runtime sizes, each evaluation allocates its difference vector and scaled Hessian
+/// (a few per planning call, none per stage).
+impl<X: Dim, U: Dim> TerminalCost<X> for CycleTerminal<'_, X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    fn cost(&self, x: &VectorOf<X>) -> f64 {
         self.model(x).0
     }
-    fn quadratize(&self, x: &Vector<NX>) -> (f64, Vector<NX>, Matrix<NX, NX>) {
+    fn quadratize(&self, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
         self.model(x)
     }
 }
@@ -85,12 +98,15 @@ pub enum Terminal {
 
 /// Settings of the receding-horizon planner.
 #[derive(Clone, Debug, PartialEq)]
-pub struct IhmpcOptions<const NU: usize> {
+pub struct IhmpcOptions<U: Dim>
+where
+    DefaultAllocator: Allocator<U>,
+{
     /// Planning horizon (number of controls).
     pub horizon: usize,
     /// The DDP settings of one planning call; `max_iterations` and `max_seconds` are the
     /// per-step budgets (the paper: 5 iterations or 50 ms).
-    pub ddp: DdpOptions<Const<NU>>,
+    pub ddp: DdpOptions<U>,
     /// Terminal cost.
     pub terminal: Terminal,
     /// Factor `s >= 1` on the terminal Hessians `V~xx(i)` (module docs, "Terminal curvature");
@@ -104,7 +120,10 @@ pub struct IhmpcOptions<const NU: usize> {
     pub restart_every_step: bool,
 }
 
-impl<const NU: usize> IhmpcOptions<NU> {
+impl<U: Dim> IhmpcOptions<U>
+where
+    DefaultAllocator: Allocator<U>,
+{
     /// The paper's settings for a given horizon: full DDP, at most 5 iterations or 50 ms.
     pub fn paper(horizon: usize) -> Self {
         IhmpcOptions {
@@ -123,21 +142,26 @@ impl<const NU: usize> IhmpcOptions<NU> {
 
 /// The IHMPC planner: owns its DDP workspace and the value model; borrows nothing mutable.
 #[derive(Clone, Debug)]
-pub struct Ihmpc<D, C, const NX: usize, const NU: usize> {
+pub struct Ihmpc<D, C, X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     dynamics: D,
     cost: C,
-    value: ValueModel<NX, NU>,
-    weights: Vector<NX>,
+    value: ValueModel<X, U>,
+    weights: VectorOf<X>,
     terminal: Terminal,
     hessian_scale: f64,
-    ddp: Ddp<Const<NX>, Const<NU>>,
+    ddp: Ddp<X, U>,
     warm: bool,
     phase: usize,
-    init: Vec<Vector<NU>>,
-    scratch: Vec<Vector<NU>>,
+    init: Vec<VectorOf<U>>,
+    scratch: Vec<VectorOf<U>>,
     /// The states of the rollout of `init` (valid when `init_rolled`) and of `scratch`.
-    init_states: Vec<Vector<NX>>,
-    scratch_states: Vec<Vector<NX>>,
+    init_states: Vec<VectorOf<X>>,
+    scratch_states: Vec<VectorOf<X>>,
+    /// Scratch of the feedback policy's rollout.
+    dx: VectorOf<X>,
     init_rolled: bool,
     restart: bool,
 }
@@ -150,15 +174,30 @@ enum Start {
     Cycle,
 }
 
-impl<D, C, const NX: usize, const NU: usize> Ihmpc<D, C, NX, NU>
+impl<D, C, X: Dim, U: Dim> Ihmpc<D, C, X, U>
 where
-    D: Dynamics<Const<NX>, Const<NU>>,
-    C: RunningCost<Const<NX>, Const<NU>>,
+    D: Dynamics<X, U>,
+    C: RunningCost<X, U>,
+    DefaultAllocator: Alloc<X, U>,
 {
     /// A planner for `dynamics` and `cost` with the value model `value` (§VI).
-    pub fn new(dynamics: D, cost: C, value: ValueModel<NX, NU>, options: IhmpcOptions<NU>) -> Result<Self> {
+    pub fn new(dynamics: D, cost: C, value: ValueModel<X, U>, options: IhmpcOptions<U>) -> Result<Self> {
         if value.is_empty() {
             return Err(Error::invalid("value", "the value model has no cycle points"));
+        }
+        let (xd, ud) = dynamics.dims();
+        let sizes_match = value.shift.len() == xd.value()
+            && value.states.iter().all(|x| x.len() == xd.value())
+            && value.controls.iter().all(|u| u.len() == ud.value());
+        if !sizes_match {
+            return Err(Error::invalid(
+                "value",
+                format!(
+                    "the value model's states or controls are not of the model's sizes ({} states, {} controls)",
+                    xd.value(),
+                    ud.value()
+                ),
+            ));
         }
         let scale = options.terminal_hessian_scale;
         if !(scale.is_finite() && scale >= 1.0) {
@@ -168,17 +207,18 @@ where
             ));
         }
         let weights = value.default_weights();
-        let ddp = Ddp::new(options.horizon, options.ddp)?;
+        let ddp = Ddp::with_dims(xd, ud, options.horizon, options.ddp)?;
         Ok(Ihmpc {
             dynamics,
             cost,
             weights,
             terminal: options.terminal,
             hessian_scale: scale,
-            init: vec![Vector::zeros(); options.horizon],
-            scratch: vec![Vector::zeros(); options.horizon],
-            init_states: vec![Vector::zeros(); options.horizon + 1],
-            scratch_states: vec![Vector::zeros(); options.horizon + 1],
+            init: vec![zeros(ud); options.horizon],
+            scratch: vec![zeros(ud); options.horizon],
+            init_states: vec![zeros(xd); options.horizon + 1],
+            scratch_states: vec![zeros(xd); options.horizon + 1],
+            dx: zeros(xd),
             init_rolled: false,
             restart: options.restart_every_step,
             ddp,
@@ -189,7 +229,14 @@ where
     }
 
     /// Replace the metric weights of the nearest-cycle-point search.
-    pub fn set_weights(&mut self, weights: Vector<NX>) -> Result<()> {
+    pub fn set_weights(&mut self, weights: VectorOf<X>) -> Result<()> {
+        if weights.len() != self.weights.len() {
+            return Err(Error::Dimension {
+                field: "weights".into(),
+                expected: self.weights.len(),
+                got: weights.len(),
+            });
+        }
         if weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
             return Err(Error::invalid("weights", "must be finite and non-negative"));
         }
@@ -198,12 +245,12 @@ where
     }
 
     /// The value model.
-    pub fn value(&self) -> &ValueModel<NX, NU> {
+    pub fn value(&self) -> &ValueModel<X, U> {
         &self.value
     }
 
     /// The DDP workspace: the current plan, its gains and value models.
-    pub fn workspace(&self) -> &Ddp<Const<NX>, Const<NU>> {
+    pub fn workspace(&self) -> &Ddp<X, U> {
         &self.ddp
     }
 
@@ -223,7 +270,14 @@ where
     ///
     /// A warm start whose rollout fails (its states or cost not finite) falls back to a cold
     /// start, as does the first call.
-    pub fn plan(&mut self, x: &Vector<NX>) -> Result<SolveSummary> {
+    pub fn plan(&mut self, x: &VectorOf<X>) -> Result<SolveSummary> {
+        if x.len() != self.weights.len() {
+            return Err(Error::Dimension {
+                field: "state given to the planner".into(),
+                expected: self.weights.len(),
+                got: x.len(),
+            });
+        }
         if !x.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite("state given to the planner".into()));
         }
@@ -231,8 +285,7 @@ where
             let n = self.value.len();
             // The appended control acts at the previous plan's terminal state, whose nearest
             // cycle point is `phase`.
-            let last = self.value.controls[self.phase % n];
-            self.ddp.shift(&last);
+            self.ddp.shift(&self.value.controls[self.phase % n]);
             let warm = if self.restart {
                 self.pick_start(x, true);
                 self.solve_from_init(x)
@@ -244,8 +297,7 @@ where
             self.cold_start(x)
         }?;
         self.warm = true;
-        let end = self.ddp.states()[self.ddp.horizon()];
-        self.phase = self.value.nearest(&end, &self.weights);
+        self.phase = self.value.nearest(&self.ddp.states()[self.ddp.horizon()], &self.weights);
         Ok(summary)
     }
 
@@ -255,7 +307,7 @@ where
     /// `x`, open loop. Near the cycle the first is the better guess; far from it (a hopper
     /// lying on the ground) the feedback extrapolates its gains and can ask for torques that
     /// throw the rollout away, and the open-loop controls are the safer start.
-    fn cold_start(&mut self, x: &Vector<NX>) -> Result<SolveSummary> {
+    fn cold_start(&mut self, x: &VectorOf<X>) -> Result<SolveSummary> {
         self.ddp.reset_regularization();
         self.pick_start(x, false);
         self.solve_from_init(x)
@@ -263,7 +315,7 @@ where
 
     /// Solve from the controls in `self.init` (from their rollout, if [`Self::pick_start`]
     /// kept it).
-    fn solve_from_init(&mut self, x: &Vector<NX>) -> Result<SolveSummary> {
+    fn solve_from_init(&mut self, x: &VectorOf<X>) -> Result<SolveSummary> {
         let init = std::mem::take(&mut self.init);
         let states = std::mem::take(&mut self.init_states);
         let warm = if self.init_rolled {
@@ -284,7 +336,7 @@ where
     /// current (shifted) plan's controls if `with_current`, the rollout of the cycle's
     /// locally-linear feedback, and the cycle's controls from the phase nearest to `x`. If
     /// every rollout diverges, the feedback rollout is left there for the solver to report.
-    fn pick_start(&mut self, x: &Vector<NX>, with_current: bool) {
+    fn pick_start(&mut self, x: &VectorOf<X>, with_current: bool) {
         let n = self.value.len();
         let p = self.value.nearest(x, &self.weights);
         let mut best: Option<f64> = None;
@@ -293,31 +345,30 @@ where
             if candidate == Start::Current && !with_current {
                 continue;
             }
-            let mut xi = *x;
             let mut total = 0.0;
-            self.scratch_states[0] = xi;
-            for i in 0..self.scratch.len() {
-                let u = match candidate {
-                    Start::Current => self.ddp.controls()[i],
-                    Start::Feedback => self.value.linear_feedback(&xi, &self.weights),
-                    Start::Cycle => self.value.controls[(p + i) % n],
-                };
-                let u = match &self.ddp.options().limits {
-                    Some(l) => l.clamp(&u),
-                    None => u,
-                };
-                self.scratch[i] = u;
-                total += self.cost.cost(&xi, &u);
-                xi = self.dynamics.step(&xi, &u);
-                self.scratch_states[i + 1] = xi;
-                if !(xi.iter().all(|v| v.is_finite()) && u.iter().all(|v| v.is_finite())) {
+            let steps = self.scratch.len();
+            self.scratch_states[0].copy_from(x);
+            for i in 0..steps {
+                let (done, next) = self.scratch_states.split_at_mut(i + 1);
+                let (xi, u) = (&done[i], &mut self.scratch[i]);
+                match candidate {
+                    Start::Current => u.copy_from(&self.ddp.controls()[i]),
+                    Start::Feedback => self.value.linear_feedback_into(xi, &self.weights, u, &mut self.dx),
+                    Start::Cycle => u.copy_from(&self.value.controls[(p + i) % n]),
+                }
+                if let Some(l) = &self.ddp.options().limits {
+                    l.clamp_mut(u);
+                }
+                total += self.cost.cost(xi, u);
+                self.dynamics.step_into(xi, u, &mut next[0]);
+                if !(next[0].iter().all(|v| v.is_finite()) && u.iter().all(|v| v.is_finite())) {
                     total = f64::INFINITY;
                     break;
                 }
             }
             if total.is_finite() {
                 total += match self.terminal {
-                    Terminal::Value => self.terminal_cost().cost(&xi),
+                    Terminal::Value => self.terminal_cost().cost(&self.scratch_states[steps]),
                     Terminal::None => 0.0,
                 };
             }
@@ -327,12 +378,12 @@ where
                 std::mem::swap(&mut self.init_states, &mut self.scratch_states);
                 self.init_rolled = true;
             } else if best.is_none() && candidate == Start::Feedback {
-                self.init.copy_from_slice(&self.scratch);
+                self.init.clone_from_slice(&self.scratch);
             }
         }
     }
 
-    fn terminal_cost(&self) -> CycleTerminal<'_, NX, NU> {
+    fn terminal_cost(&self) -> CycleTerminal<'_, X, U> {
         CycleTerminal {
             value: &self.value,
             weights: &self.weights,
@@ -340,7 +391,7 @@ where
         }
     }
 
-    fn solve(&mut self, x: &Vector<NX>, warm: WarmStart<'_, Const<NX>, Const<NU>>) -> Result<SolveSummary> {
+    fn solve(&mut self, x: &VectorOf<X>, warm: WarmStart<'_, X, U>) -> Result<SolveSummary> {
         match self.terminal {
             Terminal::Value => {
                 let t = CycleTerminal {
@@ -359,8 +410,8 @@ where
     /// The control the current policy applies at state `x`: the first planned control plus its
     /// feedback, `u(1) + K(1) (x - x(1))` (eq. 14b with `alpha = 0`). Between two plans this is
     /// the locally-optimal reaction to a state that differs from the planned one.
-    pub fn action(&self, x: &Vector<NX>) -> Vector<NU> {
-        let u = self.ddp.controls()[0] + self.ddp.gains()[0] * (x - self.ddp.states()[0]);
+    pub fn action(&self, x: &VectorOf<X>) -> VectorOf<U> {
+        let u = &self.ddp.controls()[0] + &self.ddp.gains()[0] * (x - &self.ddp.states()[0]);
         match &self.ddp.options().limits {
             Some(l) => l.clamp(&u),
             None => u,

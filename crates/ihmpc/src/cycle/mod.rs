@@ -27,8 +27,7 @@ pub use ring::{Ring, first_return};
 pub use solver::{CycleOptimizer, PenaltyEvaluation, penalty_objective};
 
 use crate::error::{Error, Result};
-use crate::model::Const;
-use crate::model::{Dynamics, RunningCost, Vector};
+use crate::model::{Alloc, Const, DefaultAllocator, Dim, Dynamics, RunningCost, Vector, VectorOf};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Duration;
@@ -254,24 +253,34 @@ pub struct CycleReport {
 ///
 /// Indices are 0-based: `states[i]` is the paper's `x(i+1)`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct LimitCycle<const NX: usize, const NU: usize> {
+#[serde(bound(
+    serialize = "VectorOf<X>: Serialize, VectorOf<U>: Serialize",
+    deserialize = "VectorOf<X>: Deserialize<'de>, VectorOf<U>: Deserialize<'de>"
+))]
+pub struct LimitCycle<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// The ring states `x(1..N)`.
-    pub states: Vec<Vector<NX>>,
+    pub states: Vec<VectorOf<X>>,
     /// The inverse-dynamics controls `u(1..N)`.
-    pub controls: Vec<Vector<NU>>,
+    pub controls: Vec<VectorOf<U>>,
     /// The closure offset: the successor of the last state is `states[0] + shift`.
-    pub shift: Vector<NX>,
+    pub shift: VectorOf<X>,
     /// Per-point running costs `l(x(i), u(i))`.
     pub costs: Vec<f64>,
     /// Per-point dynamics residuals `psi(i) = x(i+1) - f(x(i), u(i))` (state units).
-    pub residuals: Vec<Vector<NX>>,
+    pub residuals: Vec<VectorOf<X>>,
     /// The average cost per step `c = (1/N) sum_i l(x(i), u(i))` (§VI-A).
     pub average_cost: f64,
     /// `max_i |psi(i)|` (Euclidean norm, state units).
     pub max_dynamics_residual: f64,
 }
 
-impl<const NX: usize, const NU: usize> LimitCycle<NX, NU> {
+impl<X: Dim, U: Dim> LimitCycle<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Number of points `N`.
     pub fn len(&self) -> usize {
         self.states.len()
@@ -283,58 +292,8 @@ impl<const NX: usize, const NU: usize> LimitCycle<NX, NU> {
     }
 
     /// The successor of point `i < N`: `states[i+1]`, or `states[0] + shift` after the last.
-    pub fn successor(&self, i: usize) -> Vector<NX> {
+    pub fn successor(&self, i: usize) -> VectorOf<X> {
         ring::successor(&self.states, &self.shift, i)
-    }
-
-    /// The ring of states (for a warm start or a resampling).
-    pub fn ring(&self) -> Ring<NX> {
-        Ring::with_shift(self.states.clone(), self.shift)
-    }
-
-    /// Evaluate a given ring: controls by inverse dynamics (each warm-started from the previous
-    /// point's), costs, residuals.
-    pub fn evaluate<D, C>(
-        dynamics: &D,
-        cost: &C,
-        ring: &Ring<NX>,
-        opts: &InverseDynamicsOptions<NX, NU>,
-    ) -> Result<Self>
-    where
-        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
-    {
-        ring.validate("ring")?;
-        let n = ring.len();
-        let mut out = LimitCycle {
-            states: ring.states.clone(),
-            controls: Vec::with_capacity(n),
-            shift: ring.shift,
-            costs: Vec::with_capacity(n),
-            residuals: Vec::with_capacity(n),
-            average_cost: 0.0,
-            max_dynamics_residual: 0.0,
-        };
-        let mut u0 = Vector::<NU>::zeros();
-        for i in 0..n {
-            let x = ring.states[i];
-            let xn = ring.successor(i);
-            // Warm start from the previous point's control.
-            let id = invdyn::solve(dynamics, &x, &xn, &u0, opts);
-            u0 = id.u;
-            let l = cost.cost(&x, &id.u);
-            let psi = id.residual(&xn);
-            if !(id.is_finite() && l.is_finite()) {
-                return Err(Error::NonFinite(format!(
-                    "the model or the cost at ring point {i}"
-                )));
-            }
-            out.controls.push(id.u);
-            out.costs.push(l);
-            out.residuals.push(psi);
-        }
-        out.summarise();
-        Ok(out)
     }
 
     /// Recompute `average_cost` and `max_dynamics_residual` from the per-point data.
@@ -389,6 +348,14 @@ impl<const NX: usize, const NU: usize> LimitCycle<NX, NU> {
         Ok(())
     }
 
+}
+
+impl<X: Dim, U: Dim> LimitCycle<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+    VectorOf<X>: Serialize + serde::de::DeserializeOwned,
+    VectorOf<U>: Serialize + serde::de::DeserializeOwned,
+{
     /// Write the cycle as JSON, atomically.
     pub fn write_json(&self, path: &Path) -> Result<()> {
         crate::io::write_json(path, self)
@@ -415,6 +382,59 @@ impl<const NX: usize, const NU: usize> LimitCycle<NX, NU> {
     }
 }
 
+impl<const NX: usize, const NU: usize> LimitCycle<Const<NX>, Const<NU>> {
+    /// The ring of states (for a warm start or a resampling).
+    pub fn ring(&self) -> Ring<NX> {
+        Ring::with_shift(self.states.clone(), self.shift)
+    }
+
+    /// Evaluate a given ring: controls by inverse dynamics (each warm-started from the previous
+    /// point's), costs, residuals.
+    pub fn evaluate<D, C>(
+        dynamics: &D,
+        cost: &C,
+        ring: &Ring<NX>,
+        opts: &InverseDynamicsOptions<NX, NU>,
+    ) -> Result<Self>
+    where
+        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
+        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    {
+        ring.validate("ring")?;
+        let n = ring.len();
+        let mut out = LimitCycle {
+            states: ring.states.clone(),
+            controls: Vec::with_capacity(n),
+            shift: ring.shift,
+            costs: Vec::with_capacity(n),
+            residuals: Vec::with_capacity(n),
+            average_cost: 0.0,
+            max_dynamics_residual: 0.0,
+        };
+        let mut u0 = Vector::<NU>::zeros();
+        for i in 0..n {
+            let x = ring.states[i];
+            let xn = ring.successor(i);
+            // Warm start from the previous point's control.
+            let id = invdyn::solve(dynamics, &x, &xn, &u0, opts);
+            u0 = id.u;
+            let l = cost.cost(&x, &id.u);
+            let psi = id.residual(&xn);
+            if !(id.is_finite() && l.is_finite()) {
+                return Err(Error::NonFinite(format!(
+                    "the model or the cost at ring point {i}"
+                )));
+            }
+            out.controls.push(id.u);
+            out.costs.push(l);
+            out.residuals.push(psi);
+        }
+        out.summarise();
+        Ok(out)
+    }
+
+}
+
 /// Optimise a limit cycle from `init` with the penalty continuation of §III-B.
 ///
 /// Returns the cycle at the last accepted ring of the last stage run, and a report of every
@@ -426,7 +446,7 @@ pub fn optimize<D, C, const NX: usize, const NU: usize>(
     cost: &C,
     init: &Ring<NX>,
     opts: &CycleOptions<NX, NU>,
-) -> Result<(LimitCycle<NX, NU>, CycleReport)>
+) -> Result<(LimitCycle<Const<NX>, Const<NU>>, CycleReport)>
 where
     D: Dynamics<Const<NX>, Const<NU>>,
     C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
@@ -448,7 +468,7 @@ pub fn optimize_with<D, C, H, const NX: usize, const NU: usize>(
     init_controls: Option<&[Vector<NU>]>,
     opts: &CycleOptions<NX, NU>,
     mut hook: H,
-) -> Result<(LimitCycle<NX, NU>, CycleReport)>
+) -> Result<(LimitCycle<Const<NX>, Const<NU>>, CycleReport)>
 where
     D: Dynamics<Const<NX>, Const<NU>>,
     C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
@@ -503,7 +523,7 @@ pub struct PeriodPoint<const NX: usize, const NU: usize> {
     /// Why the optimisation stopped.
     pub stop: StopReason,
     /// The cycle.
-    pub cycle: LimitCycle<NX, NU>,
+    pub cycle: LimitCycle<Const<NX>, Const<NU>>,
 }
 
 /// The best cycle of every period in `steps` (a ring of fixed `N` only finds the best cycle

@@ -2,7 +2,7 @@
 //! `x(N+1) = x(1) + shift`.
 
 use crate::error::{Error, Result};
-use crate::model::Vector;
+use crate::model::{Allocator, DefaultAllocator, Dim, Vector, VectorOf};
 use serde::{Deserialize, Serialize};
 
 /// A closed sequence of `N` states `x(1..N)` whose successor of the last is
@@ -185,11 +185,14 @@ pub fn first_return<const NX: usize>(
 
 /// Successor with the closure applied at the wrap.
 #[inline]
-pub(crate) fn successor<const NX: usize>(states: &[Vector<NX>], shift: &Vector<NX>, i: usize) -> Vector<NX> {
+pub(crate) fn successor<X: Dim>(states: &[VectorOf<X>], shift: &VectorOf<X>, i: usize) -> VectorOf<X>
+where
+    DefaultAllocator: Allocator<X>,
+{
     if i + 1 < states.len() {
-        states[i + 1]
+        states[i + 1].clone()
     } else {
-        states[0] + shift
+        &states[0] + shift
     }
 }
 

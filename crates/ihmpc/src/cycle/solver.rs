@@ -152,7 +152,7 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
     }
 
     /// The limit cycle at the current (last accepted) ring.
-    pub fn cycle(&self) -> LimitCycle<NX, NU> {
+    pub fn cycle(&self) -> LimitCycle<Const<NX>, Const<NU>> {
         let mut out = LimitCycle {
             states: self.states.clone(),
             controls: self.points.iter().map(|p| p.id.u).collect(),

@@ -268,8 +268,9 @@ where
 }
 
 /// A terminal cost `l_N(x)` (eq. 2); in IHMPC it is the quadratic model of the
-/// infinite-horizon value function (§V).
-pub trait TerminalCost<X: Dim>: Sync
+/// infinite-horizon value function (§V). Unlike dynamics and running costs it need not be
+/// `Sync`: it is often a short-lived view of a planner's value model.
+pub trait TerminalCost<X: Dim>
 where
     DefaultAllocator: Allocator<X> + Allocator<X, X>,
 {

@@ -17,14 +17,18 @@ use crate::cycle::LimitCycle;
 use crate::ddp::{backward_step, q_coefficients};
 use crate::error::{Error, Result};
 use crate::linalg::cyclic;
-use crate::model::Const;
 use crate::model::{
-    Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, Vector, all_finite,
+    Alloc, Contraction, CostQuadratic, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf,
+    RunningCost, VectorOf, all_finite, zeros, zeros_mat,
 };
 use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
 
 /// Check a cycle before fitting models around it.
-fn check_cycle<const NX: usize, const NU: usize>(cycle: &LimitCycle<NX, NU>) -> Result<()> {
+fn check_cycle<X: Dim, U: Dim>(cycle: &LimitCycle<X, U>) -> Result<()>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     if cycle.len() < 2 {
         return Err(Error::invalid("cycle", "needs at least 2 points"));
     }
@@ -121,25 +125,32 @@ impl Default for ValueFitOptions {
 
 /// The quadratic models of the value function around the cycle, and the locally-linear
 /// feedback they define.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ValueModel<const NX: usize, const NU: usize> {
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(bound(
+    serialize = "VectorOf<X>: Serialize, VectorOf<U>: Serialize, MatrixOf<X, X>: Serialize, MatrixOf<U, X>: Serialize",
+    deserialize = "VectorOf<X>: Deserialize<'de>, VectorOf<U>: Deserialize<'de>, MatrixOf<X, X>: Deserialize<'de>, MatrixOf<U, X>: Deserialize<'de>"
+))]
+pub struct ValueModel<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Cycle states `x(i)`.
-    pub states: Vec<Vector<NX>>,
+    pub states: Vec<VectorOf<X>>,
     /// Cycle controls `u(i)`.
-    pub controls: Vec<Vector<NU>>,
+    pub controls: Vec<VectorOf<U>>,
     /// Closing shift of the ring.
-    pub shift: Vector<NX>,
+    pub shift: VectorOf<X>,
     /// Average cost per step `c` (§VI-A).
     pub average_cost: f64,
     /// Constant terms `v~(i)` (§VI-A).
     pub v: Vec<f64>,
     /// Gradients `V~x(i)`.
-    pub vx: Vec<Vector<NX>>,
+    pub vx: Vec<VectorOf<X>>,
     /// Hessians `V~xx(i)`.
-    pub vxx: Vec<Matrix<NX, NX>>,
+    pub vxx: Vec<MatrixOf<X, X>>,
     /// Feedback gains `K(i)` of the backward step at `i` (eq. 12): the locally-linear policy
     /// `u = u(i) + K(i) (x - x(i))` (paper Fig. 3B).
-    pub gains: Vec<Matrix<NU, NX>>,
+    pub gains: Vec<MatrixOf<U, X>>,
     /// Coordinates along which the value is invariant.
     pub invariant: Vec<usize>,
     /// Angle coordinates (period `2 pi`) whose differences [`ValueModel::delta`] wraps.
@@ -147,7 +158,10 @@ pub struct ValueModel<const NX: usize, const NU: usize> {
     pub periodic: Vec<usize>,
 }
 
-impl<const NX: usize, const NU: usize> ValueModel<NX, NU> {
+impl<X: Dim, U: Dim> ValueModel<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Number of cycle points.
     pub fn len(&self) -> usize {
         self.states.len()
@@ -158,45 +172,66 @@ impl<const NX: usize, const NU: usize> ValueModel<NX, NU> {
         self.states.is_empty()
     }
 
+    /// Coordinate `j` of [`ValueModel::delta`]: `x_j - x_j(i)`, zero for an invariant
+    /// coordinate, wrapped to `[-pi, pi)` for a periodic one.
+    #[inline]
+    fn delta_coord(&self, i: usize, x: &VectorOf<X>, j: usize) -> f64 {
+        let d = x[j] - self.states[i][j];
+        if self.invariant.contains(&j) {
+            0.0
+        } else if self.periodic.contains(&j) {
+            let tau = std::f64::consts::TAU;
+            d - tau * (d / tau + 0.5).floor()
+        } else {
+            d
+        }
+    }
+
     /// `x - x(i)` with the invariant coordinates zeroed (the difference taken modulo the
     /// translation) and the periodic ones wrapped to `[-pi, pi)`.
-    pub fn delta(&self, i: usize, x: &Vector<NX>) -> Vector<NX> {
-        let mut d = x - self.states[i];
-        for &j in &self.invariant {
-            d[j] = 0.0;
-        }
-        for &j in &self.periodic {
-            let tau = std::f64::consts::TAU;
-            d[j] -= tau * (d[j] / tau + 0.5).floor();
-        }
+    pub fn delta(&self, i: usize, x: &VectorOf<X>) -> VectorOf<X> {
+        let mut d = zeros(x.shape_generic().0);
+        self.delta_into(i, x, &mut d);
         d
+    }
+
+    /// [`ValueModel::delta`] written into `out`.
+    pub fn delta_into(&self, i: usize, x: &VectorOf<X>, out: &mut VectorOf<X>) {
+        for j in 0..x.len() {
+            out[j] = self.delta_coord(i, x, j);
+        }
     }
 
     /// The quadratic model of point `i` evaluated at `x`: `v~(i) + dx^T V~x(i) + 1/2 dx^T
     /// V~xx(i) dx`.
-    pub fn evaluate(&self, i: usize, x: &Vector<NX>) -> f64 {
+    pub fn evaluate(&self, i: usize, x: &VectorOf<X>) -> f64 {
         let d = self.delta(i, x);
-        self.v[i] + d.dot(&self.vx[i]) + 0.5 * d.dot(&(self.vxx[i] * d))
+        self.v[i] + d.dot(&self.vx[i]) + 0.5 * d.dot(&(&self.vxx[i] * &d))
     }
 
     /// Value, gradient and Hessian of point `i`'s model at `x`.
-    pub fn quadratize(&self, i: usize, x: &Vector<NX>) -> (f64, Vector<NX>, Matrix<NX, NX>) {
+    pub fn quadratize(&self, i: usize, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
         let d = self.delta(i, x);
-        let g = self.vx[i] + self.vxx[i] * d;
+        let hd = &self.vxx[i] * &d;
         (
-            self.v[i] + d.dot(&self.vx[i]) + 0.5 * d.dot(&(self.vxx[i] * d)),
-            g,
-            self.vxx[i],
+            self.v[i] + d.dot(&self.vx[i]) + 0.5 * d.dot(&hd),
+            &self.vx[i] + hd,
+            self.vxx[i].clone(),
         )
     }
 
     /// The cycle point nearest to `x` in the metric `sum_j w_j (x_j - x_j(i))^2`, invariant
     /// coordinates ignored.
-    pub fn nearest(&self, x: &Vector<NX>, weights: &Vector<NX>) -> usize {
+    pub fn nearest(&self, x: &VectorOf<X>, weights: &VectorOf<X>) -> usize {
         let mut best = (f64::INFINITY, 0);
         for i in 0..self.states.len() {
-            let d = self.delta(i, x);
-            let dist: f64 = d.iter().zip(weights.iter()).map(|(a, w)| w * a * a).sum();
+            let dist: f64 = (0..x.len())
+                .zip(weights.iter())
+                .map(|(j, w)| {
+                    let a = self.delta_coord(i, x, j);
+                    w * a * a
+                })
+                .sum();
             if dist < best.0 {
                 best = (dist, i);
             }
@@ -206,11 +241,12 @@ impl<const NX: usize, const NU: usize> ValueModel<NX, NU> {
 
     /// Default metric weights: the inverse variance of each coordinate over the cycle (so
     /// every coordinate counts in units of its own spread), floored to avoid division by zero.
-    pub fn default_weights(&self) -> Vector<NX> {
+    pub fn default_weights(&self) -> VectorOf<X> {
         let n = self.states.len().max(1) as f64;
-        let mean = self.states.iter().fold(Vector::<NX>::zeros(), |a, x| a + x) / n;
-        let var = self.states.iter().fold(Vector::<NX>::zeros(), |a, x| {
-            let d = x - mean;
+        let dim = self.shift.shape_generic().0;
+        let mean = self.states.iter().fold(zeros(dim), |a, x| a + x) / n;
+        let var = self.states.iter().fold(zeros(dim), |a, x| {
+            let d = x - &mean;
             a + d.component_mul(&d)
         }) / n;
         let floor = var.max().max(1e-12) * 1e-3;
@@ -223,9 +259,26 @@ impl<const NX: usize, const NU: usize> ValueModel<NX, NU> {
 
     /// The locally-linear feedback policy of Fig. 3B at `x`: `u(i*) + K(i*) (x - x(i*))` with
     /// `i*` the nearest cycle point.
-    pub fn linear_feedback(&self, x: &Vector<NX>, weights: &Vector<NX>) -> Vector<NU> {
+    pub fn linear_feedback(&self, x: &VectorOf<X>, weights: &VectorOf<X>) -> VectorOf<U> {
         let i = self.nearest(x, weights);
-        self.controls[i] + self.gains[i] * self.delta(i, x)
+        &self.controls[i] + &self.gains[i] * self.delta(i, x)
+    }
+
+    /// [`ValueModel::linear_feedback`] written into `out`, with `dx` as scratch (the same
+    /// numbers, nothing allocated).
+    pub fn linear_feedback_into(
+        &self,
+        x: &VectorOf<X>,
+        weights: &VectorOf<X>,
+        out: &mut VectorOf<U>,
+        dx: &mut VectorOf<X>,
+    ) {
+        let i = self.nearest(x, weights);
+        self.delta_into(i, x, dx);
+        self.gains[i].mul_to(dx, out);
+        for (o, c) in out.iter_mut().zip(self.controls[i].iter()) {
+            *o = c + *o;
+        }
     }
 }
 
@@ -246,43 +299,71 @@ pub struct FitReport {
 
 /// Everything the backward step `B` at one cycle point needs, computed once.
 #[derive(Clone, Debug)]
-struct PointModel<const NX: usize, const NU: usize> {
-    lin: Linearization<Const<NX>, Const<NU>>,
-    cost: CostQuadratic<Const<NX>, Const<NU>>,
+struct PointModel<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    lin: Linearization<X, U>,
+    cost: CostQuadratic<X, U>,
     /// `f(x(i), u(i)) - x(i+1)`.
-    defect: Vector<NX>,
+    defect: VectorOf<X>,
     /// `e_j . f_(xx,uu,ux)` for each state coordinate `j` (empty for iLQR).
-    tensor: Vec<Contraction<Const<NX>, Const<NU>>>,
+    tensor: Vec<Contraction<X, U>>,
 }
 
-struct Stage<const NX: usize, const NU: usize> {
-    points: Vec<PointModel<NX, NU>>,
+struct Stage<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    points: Vec<PointModel<X, U>>,
     mu: f64,
     invariant: Vec<usize>,
+    dims: (X, U),
 }
 
-impl<const NX: usize, const NU: usize> Stage<NX, NU> {
-    fn new<D, C>(
-        dynamics: &D,
-        cost: &C,
-        cycle: &LimitCycle<NX, NU>,
-        options: &ValueFitOptions,
-    ) -> Result<Self>
+impl<X: Dim, U: Dim> Stage<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    fn new<D, C>(dynamics: &D, cost: &C, cycle: &LimitCycle<X, U>, options: &ValueFitOptions) -> Result<Self>
     where
-        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
     {
         check_cycle(cycle)?;
-        if let Some(&j) = options.invariant.iter().find(|&&j| j >= NX) {
+        let dims = (cycle.shift.shape_generic().0, cycle.controls[0].shape_generic().0);
+        let nx = dims.0.value();
+        let (mx, mu) = dynamics.dims();
+        if (mx.value(), mu.value()) != (nx, dims.1.value()) {
             return Err(Error::invalid(
-                "invariant",
-                format!("coordinate {j} is out of range (state has {NX})"),
+                "dynamics",
+                format!(
+                    "the model has {} states and {} controls, the cycle {nx} and {}",
+                    mx.value(),
+                    mu.value(),
+                    dims.1.value()
+                ),
             ));
         }
-        if let Some(&j) = options.periodic.iter().find(|&&j| j >= NX) {
+        for (i, (x, u)) in cycle.states.iter().zip(&cycle.controls).enumerate() {
+            if x.len() != nx || u.len() != dims.1.value() {
+                return Err(Error::Dimension {
+                    field: format!("cycle point {i}"),
+                    expected: nx,
+                    got: x.len(),
+                });
+            }
+        }
+        if let Some(&j) = options.invariant.iter().find(|&&j| j >= nx) {
+            return Err(Error::invalid(
+                "invariant",
+                format!("coordinate {j} is out of range (state has {nx})"),
+            ));
+        }
+        if let Some(&j) = options.periodic.iter().find(|&&j| j >= nx) {
             return Err(Error::invalid(
                 "periodic",
-                format!("coordinate {j} is out of range (state has {NX})"),
+                format!("coordinate {j} is out of range (state has {nx})"),
             ));
         }
         if !(options.mu.is_finite() && options.mu >= 0.0) {
@@ -297,9 +378,9 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
                 convexify(&mut c);
             }
             let tensor = if options.second_order {
-                (0..NX)
+                (0..nx)
                     .map(|j| {
-                        let mut e = Vector::<NX>::zeros();
+                        let mut e = zeros(dims.0);
                         e[j] = 1.0;
                         dynamics.contract_hessian(x, u, &e)
                     })
@@ -307,7 +388,7 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
             } else {
                 vec![]
             };
-            let defect = lin.next - cycle.successor(i);
+            let defect = &lin.next - cycle.successor(i);
             points.push(PointModel {
                 lin,
                 cost: c,
@@ -336,24 +417,26 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
             points,
             mu: options.mu,
             invariant: options.invariant.clone(),
+            dims,
         })
     }
 
     /// `B(x(i), V_x', V_xx')` (eq. 4): returns `(V_x, V_xx, K)`.
+    #[allow(clippy::type_complexity)]
     fn backward(
         &self,
         i: usize,
-        vx_next: &Vector<NX>,
-        vxx_next: &Matrix<NX, NX>,
-    ) -> Option<(Vector<NX>, Matrix<NX, NX>, Matrix<NU, NX>)> {
+        vx_next: &VectorOf<X>,
+        vxx_next: &MatrixOf<X, X>,
+    ) -> Option<(VectorOf<X>, MatrixOf<X, X>, MatrixOf<U, X>)> {
         let p = &self.points[i];
-        let vx_pred = vx_next + vxx_next * p.defect;
+        let vx_pred = vx_next + vxx_next * &p.defect;
         let tensor = (!p.tensor.is_empty()).then(|| {
-            let mut t = Contraction::<Const<NX>, Const<NU>>::zeros();
+            let mut t = Contraction::zeros_of(self.dims.0, self.dims.1);
             for (j, tj) in p.tensor.iter().enumerate() {
-                t.xx += tj.xx * vx_pred[j];
-                t.uu += tj.uu * vx_pred[j];
-                t.ux += tj.ux * vx_pred[j];
+                t.xx += &tj.xx * vx_pred[j];
+                t.uu += &tj.uu * vx_pred[j];
+                t.ux += &tj.ux * vx_pred[j];
             }
             t
         });
@@ -391,16 +474,16 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
     /// Mismatch `Psi(i)` for every point, as packed vectors, and the gains.
     fn mismatch(
         &self,
-        vx: &[Vector<NX>],
-        vxx: &[Matrix<NX, NX>],
-    ) -> Result<(Vec<DVector<f64>>, Vec<Matrix<NU, NX>>)> {
+        vx: &[VectorOf<X>],
+        vxx: &[MatrixOf<X, X>],
+    ) -> Result<(Vec<DVector<f64>>, Vec<MatrixOf<U, X>>)> {
         let n = vx.len();
         let mut out = Vec::with_capacity(n);
         let mut gains = Vec::with_capacity(n);
         for i in 0..n {
             let j = (i + 1) % n;
             let (bx, bxx, g) = self.backward(i, &vx[j], &vxx[j]).ok_or_else(|| Self::fail(i))?;
-            out.push(pack(&(vx[i] - bx), &(vxx[i] - bxx)));
+            out.push(pack(&(&vx[i] - bx), &(&vxx[i] - bxx)));
             gains.push(g);
         }
         Ok((out, gains))
@@ -408,28 +491,51 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
 }
 
 /// Project the joint Hessian `[l_xx l_ux^T; l_ux l_uu]` onto the positive semi-definite cone.
-fn convexify<const NX: usize, const NU: usize>(c: &mut CostQuadratic<Const<NX>, Const<NU>>) {
-    let n = NX + NU;
-    let mut h = DMatrix::<f64>::zeros(n, n);
-    h.view_mut((0, 0), (NX, NX)).copy_from(&c.lxx);
-    h.view_mut((NX, NX), (NU, NU)).copy_from(&c.luu);
-    h.view_mut((NX, 0), (NU, NX)).copy_from(&c.lux);
-    h.view_mut((0, NX), (NX, NU)).copy_from(&c.lux.transpose());
+fn convexify<X: Dim, U: Dim>(c: &mut CostQuadratic<X, U>)
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    let (nx, nu) = (c.lx.len(), c.lu.len());
+    let n = nx + nu;
+    // [l_xx l_ux^T; l_ux l_uu]
+    let h = DMatrix::<f64>::from_fn(n, n, |i, j| match (i < nx, j < nx) {
+        (true, true) => c.lxx[(i, j)],
+        (false, false) => c.luu[(i - nx, j - nx)],
+        (false, true) => c.lux[(i - nx, j)],
+        (true, false) => c.lux[(j - nx, i)],
+    });
     let h = 0.5 * (&h + h.transpose());
     let eig = h.symmetric_eigen();
     let d = DMatrix::from_diagonal(&eig.eigenvalues.map(|v| v.max(0.0)));
     let p = &eig.eigenvectors * d * eig.eigenvectors.transpose();
-    c.lxx.copy_from(&p.view((0, 0), (NX, NX)));
-    c.luu.copy_from(&p.view((NX, NX), (NU, NU)));
-    c.lux.copy_from(&p.view((NX, 0), (NU, NX)));
+    for j in 0..nx {
+        for i in 0..nx {
+            c.lxx[(i, j)] = p[(i, j)];
+        }
+        for i in 0..nu {
+            c.lux[(i, j)] = p[(nx + i, j)];
+        }
+    }
+    for j in 0..nu {
+        for i in 0..nu {
+            c.luu[(i, j)] = p[(nx + i, nx + j)];
+        }
+    }
 }
 
 /// Pack `(g, H)` as `[g; vech(H)]` with off-diagonal entries weighted by `sqrt(2)`, so that the
 /// Euclidean norm of the packed vector is `sqrt(|g|^2 + |H|_F^2)` for symmetric `H`.
-fn pack<const NX: usize>(g: &Vector<NX>, h: &Matrix<NX, NX>) -> DVector<f64> {
+fn pack<X: Dim>(g: &VectorOf<X>, h: &MatrixOf<X, X>) -> DVector<f64>
+where
+    DefaultAllocator: Alloc<X, X>,
+{
+    #[allow(non_snake_case)]
+    let NX = g.len();
     let p = NX + NX * (NX + 1) / 2;
     let mut v = DVector::zeros(p);
-    v.rows_mut(0, NX).copy_from(g);
+    for i in 0..NX {
+        v[i] = g[i];
+    }
     let mut k = NX;
     let s2 = std::f64::consts::SQRT_2;
     for a in 0..NX {
@@ -446,9 +552,17 @@ fn pack<const NX: usize>(g: &Vector<NX>, h: &Matrix<NX, NX>) -> DVector<f64> {
 }
 
 /// Inverse of [`pack`].
-fn unpack<const NX: usize>(v: &DVector<f64>) -> (Vector<NX>, Matrix<NX, NX>) {
-    let g = Vector::<NX>::from_fn(|i, _| v[i]);
-    let mut h = Matrix::<NX, NX>::zeros();
+fn unpack<X: Dim>(v: &DVector<f64>, dim: X) -> (VectorOf<X>, MatrixOf<X, X>)
+where
+    DefaultAllocator: Alloc<X, X>,
+{
+    #[allow(non_snake_case)]
+    let NX = dim.value();
+    let mut g = zeros(dim);
+    for i in 0..NX {
+        g[i] = v[i];
+    }
+    let mut h = zeros_mat(dim, dim);
     let mut k = NX;
     let s2 = std::f64::consts::SQRT_2;
     for a in 0..NX {
@@ -462,7 +576,10 @@ fn unpack<const NX: usize>(v: &DVector<f64>) -> (Vector<NX>, Matrix<NX, NX>) {
     (g, h)
 }
 
-fn model_norm<const NX: usize>(vx: &[Vector<NX>], vxx: &[Matrix<NX, NX>]) -> f64 {
+fn model_norm<X: Dim>(vx: &[VectorOf<X>], vxx: &[MatrixOf<X, X>]) -> f64
+where
+    DefaultAllocator: Alloc<X, X>,
+{
     vx.iter()
         .zip(vxx)
         .map(|(g, h)| g.norm_squared() + h.norm_squared())
@@ -481,19 +598,22 @@ fn report(mismatch: &[DVector<f64>], norm: f64, iterations: usize, converged: bo
     }
 }
 
-fn assemble<const NX: usize, const NU: usize>(
-    cycle: &LimitCycle<NX, NU>,
+fn assemble<X: Dim, U: Dim>(
+    cycle: &LimitCycle<X, U>,
     costs: &[f64],
-    vx: Vec<Vector<NX>>,
-    vxx: Vec<Matrix<NX, NX>>,
-    gains: Vec<Matrix<NU, NX>>,
+    vx: Vec<VectorOf<X>>,
+    vxx: Vec<MatrixOf<X, X>>,
+    gains: Vec<MatrixOf<U, X>>,
     options: &ValueFitOptions,
-) -> ValueModel<NX, NU> {
+) -> ValueModel<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     let (c, v) = constant_terms(costs);
     ValueModel {
         states: cycle.states.clone(),
         controls: cycle.controls.clone(),
-        shift: cycle.shift,
+        shift: cycle.shift.clone(),
         average_cost: c,
         v,
         vx,
@@ -506,33 +626,43 @@ fn assemble<const NX: usize, const NU: usize>(
 
 /// The gradients and Hessians of `init` (checked to have `n` points), or zeros.
 #[allow(clippy::type_complexity)]
-fn initial_models<const NX: usize, const NU: usize>(
-    init: Option<&ValueModel<NX, NU>>,
+fn initial_models<X: Dim, U: Dim>(
+    init: Option<&ValueModel<X, U>>,
     n: usize,
-) -> Result<(Vec<Vector<NX>>, Vec<Matrix<NX, NX>>)> {
+    dim: X,
+) -> Result<(Vec<VectorOf<X>>, Vec<MatrixOf<X, X>>)>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     match init {
         Some(m) if m.len() != n => Err(Error::Dimension {
             field: "initial value model".into(),
             expected: n,
             got: m.len(),
         }),
+        Some(m) if m.vx.iter().any(|g| g.len() != dim.value()) => Err(Error::Dimension {
+            field: "initial value model gradients".into(),
+            expected: dim.value(),
+            got: m.vx.iter().map(|g| g.len()).find(|&l| l != dim.value()).unwrap_or(0),
+        }),
         Some(m) => Ok((m.vx.clone(), m.vxx.clone())),
-        None => Ok((vec![Vector::<NX>::zeros(); n], vec![Matrix::<NX, NX>::zeros(); n])),
+        None => Ok((vec![zeros(dim); n], vec![zeros_mat(dim, dim); n])),
     }
 }
 
 /// Quadratic models by plain cyclic backward integration of eq. (4) around the ring, for
 /// `options.rounds` rounds or until a round changes nothing (§VI-B, first approach), starting
 /// from zero models.
-pub fn backward_integration<D, C, const NX: usize, const NU: usize>(
+pub fn backward_integration<D, C, X: Dim, U: Dim>(
     dynamics: &D,
     cost: &C,
-    cycle: &LimitCycle<NX, NU>,
+    cycle: &LimitCycle<X, U>,
     options: &ValueFitOptions,
-) -> Result<(ValueModel<NX, NU>, FitReport)>
+) -> Result<(ValueModel<X, U>, FitReport)>
 where
-    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     backward_integration_from(dynamics, cost, cycle, None, options)
 }
@@ -540,20 +670,21 @@ where
 /// The cyclic backward integration of [`backward_integration`] (§VI-B) started from the
 /// models `init` (zero models when `None`), for example from the models of a convexified
 /// cost when the sweep of the exact cost diverges from zero.
-pub fn backward_integration_from<D, C, const NX: usize, const NU: usize>(
+pub fn backward_integration_from<D, C, X: Dim, U: Dim>(
     dynamics: &D,
     cost: &C,
-    cycle: &LimitCycle<NX, NU>,
-    init: Option<&ValueModel<NX, NU>>,
+    cycle: &LimitCycle<X, U>,
+    init: Option<&ValueModel<X, U>>,
     options: &ValueFitOptions,
-) -> Result<(ValueModel<NX, NU>, FitReport)>
+) -> Result<(ValueModel<X, U>, FitReport)>
 where
-    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     let stage = Stage::new(dynamics, cost, cycle, options)?;
     let n = cycle.len();
-    let (mut vx, mut vxx) = initial_models(init, n)?;
+    let (mut vx, mut vxx) = initial_models(init, n, stage.dims.0)?;
     let mut rounds = 0;
     let mut converged = false;
     for _ in 0..options.rounds {
@@ -563,14 +694,14 @@ where
             let j = (i + 1) % n;
             let (gx, gxx, _) = stage
                 .backward(i, &vx[j], &vxx[j])
-                .ok_or_else(|| Stage::<NX, NU>::fail(i))?;
+                .ok_or_else(|| Stage::<X, U>::fail(i))?;
             if !(gx.iter().all(|v| v.is_finite()) && gxx.iter().all(|v| v.is_finite())) {
                 return Err(Error::Solver {
                     solver: "cyclic backward integration",
                     reason: format!("diverged at round {rounds}, cycle point {i}"),
                 });
             }
-            change = change.max((gx - vx[i]).amax()).max((gxx - vxx[i]).amax());
+            change = change.max((&gx - &vx[i]).amax()).max((&gxx - &vxx[i]).amax());
             vx[i] = gx;
             vxx[i] = gxx;
         }
@@ -596,21 +727,23 @@ where
 /// is solved by [`crate::linalg::cyclic`]. The Jacobian of `B` with respect to the successor's
 /// model is taken by central differences. Starts from `init` (typically the result of
 /// [`backward_integration`]) or from zero models.
-pub fn least_squares<D, C, const NX: usize, const NU: usize>(
+pub fn least_squares<D, C, X: Dim, U: Dim>(
     dynamics: &D,
     cost: &C,
-    cycle: &LimitCycle<NX, NU>,
-    init: Option<&ValueModel<NX, NU>>,
+    cycle: &LimitCycle<X, U>,
+    init: Option<&ValueModel<X, U>>,
     options: &ValueFitOptions,
-) -> Result<(ValueModel<NX, NU>, FitReport)>
+) -> Result<(ValueModel<X, U>, FitReport)>
 where
-    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     let stage = Stage::new(dynamics, cost, cycle, options)?;
     let n = cycle.len();
-    let p = NX + NX * (NX + 1) / 2;
-    let (mut vx, mut vxx) = initial_models(init, n)?;
+    let nx = stage.dims.0.value();
+    let p = nx + nx * (nx + 1) / 2;
+    let (mut vx, mut vxx) = initial_models(init, n, stage.dims.0)?;
     let objective = |r: &[DVector<f64>]| r.iter().map(|m| m.norm_squared()).sum::<f64>();
     let (mut r, _) = stage.mismatch(&vx, &vxx)?;
     let mut f = objective(&r);
@@ -634,15 +767,15 @@ where
                 let h = 1e-6 * theta[j][k].abs().max(1.0);
                 let mut tp = theta[j].clone();
                 tp[k] += h;
-                let (gp, hp) = unpack::<NX>(&tp);
+                let (gp, hp) = unpack(&tp, stage.dims.0);
                 let (ap, app, _) = stage
                     .backward(i, &gp, &hp)
-                    .ok_or_else(|| Stage::<NX, NU>::fail(i))?;
+                    .ok_or_else(|| Stage::<X, U>::fail(i))?;
                 tp[k] -= 2.0 * h;
-                let (gm, hm) = unpack::<NX>(&tp);
+                let (gm, hm) = unpack(&tp, stage.dims.0);
                 let (am, amm, _) = stage
                     .backward(i, &gm, &hm)
-                    .ok_or_else(|| Stage::<NX, NU>::fail(i))?;
+                    .ok_or_else(|| Stage::<X, U>::fail(i))?;
                 let col = (pack(&ap, &app) - pack(&am, &amm)) / (2.0 * h);
                 jm.set_column(k, &col);
             }
@@ -678,7 +811,7 @@ where
                 }
             };
             let trial: Vec<DVector<f64>> = theta.iter().zip(&step).map(|(t, s)| t + s).collect();
-            let (tvx, tvxx): (Vec<_>, Vec<_>) = trial.iter().map(unpack::<NX>).unzip();
+            let (tvx, tvxx): (Vec<_>, Vec<_>) = trial.iter().map(|t| unpack(t, stage.dims.0)).unzip();
             if let Ok((tr, _)) = stage.mismatch(&tvx, &tvxx) {
                 let ft = objective(&tr);
                 if ft.is_finite() && ft < f {
@@ -712,6 +845,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{Matrix, Vector};
 
     #[test]
     fn constant_terms_satisfy_bellman_along_the_cycle() {
@@ -731,7 +865,7 @@ mod tests {
         let h = Matrix::<3, 3>::new(1.0, 2.0, 3.0, 2.0, 5.0, 6.0, 3.0, 6.0, 9.0);
         let v = pack(&g, &h);
         assert!((v.norm_squared() - (g.norm_squared() + h.norm_squared())).abs() < 1e-12);
-        let (g2, h2) = unpack::<3>(&v);
+        let (g2, h2) = unpack(&v, nalgebra::Const::<3>);
         assert!((g - g2).amax() < 1e-15 && (h - h2).amax() < 1e-14);
     }
 }
