@@ -2,15 +2,18 @@
 //! terminal cost, the finite-horizon plan's first control is the infinite-horizon optimal
 //! control, for any horizon. For LQR that is `u = -K x` with `K` from the Riccati equation.
 
-use ihmpc::model::Const;
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::cycle::{InverseDynamicsOptions, LimitCycle, Ring};
+use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, Vector};
 use ihmpc::value::{self, ValueFitOptions};
 use ihmpc_paper::systems::lqr::Lqr;
 
 /// A "cycle" of `n` points resting at the equilibrium of an LQR problem.
-fn rest_cycle<const NX: usize, const NU: usize>(sys: &Lqr<NX, NU>, n: usize) -> LimitCycle<Const<NX>, Const<NU>> {
+fn rest_cycle<const NX: usize, const NU: usize>(
+    sys: &Lqr<NX, NU>,
+    n: usize,
+) -> LimitCycle<Const<NX>, Const<NU>> {
     let ring = Ring::periodic(vec![Vector::<NX>::zeros(); n]);
     LimitCycle::evaluate(sys, sys, &ring, &InverseDynamicsOptions::default()).unwrap()
 }

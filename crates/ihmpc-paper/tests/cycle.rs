@@ -627,7 +627,8 @@ fn cycle_file_round_trip_and_bad_files() {
     // Inconsistent lengths.
     let mut short = cyc.clone();
     short.controls.pop();
-    let err = LimitCycle::<Const<2>, Const<1>>::from_json(&serde_json::to_string(&short).unwrap()).unwrap_err();
+    let err =
+        LimitCycle::<Const<2>, Const<1>>::from_json(&serde_json::to_string(&short).unwrap()).unwrap_err();
     assert!(err.to_string().contains("controls"), "{err}");
     // Not JSON.
     std::fs::write(&path, "{ states: ").unwrap();

@@ -10,7 +10,10 @@ mod common;
 use common::{fit, gait};
 
 /// `max_i |x(i+1) - f(x(i), u(i))|`, recomputed by stepping the plant.
-fn plant_residual(g: &GaitStage, cycle: &ihmpc::cycle::LimitCycle<ihmpc::model::Const<10>, ihmpc::model::Const<2>>) -> f64 {
+fn plant_residual(
+    g: &GaitStage,
+    cycle: &ihmpc::cycle::LimitCycle<ihmpc::model::Const<10>, ihmpc::model::Const<2>>,
+) -> f64 {
     (0..cycle.len())
         .map(|i| (cycle.successor(i) - g.hopper.step(&cycle.states[i], &cycle.controls[i])).norm())
         .fold(0.0, f64::max)

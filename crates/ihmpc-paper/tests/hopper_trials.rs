@@ -307,7 +307,11 @@ fn runtime_sized_hopper_gives_the_fixed_size_fit_and_closed_loop_bits() {
             alphas: f.ddp.alphas.clone(),
             accept_ratio: f.ddp.accept_ratio,
             limits: Some(
-                ControlLimits::new(VectorOf::<Dyn>::repeat(NU, -limit), VectorOf::<Dyn>::repeat(NU, limit)).unwrap(),
+                ControlLimits::new(
+                    VectorOf::<Dyn>::repeat(NU, -limit),
+                    VectorOf::<Dyn>::repeat(NU, limit),
+                )
+                .unwrap(),
             ),
         },
         terminal: f.terminal,

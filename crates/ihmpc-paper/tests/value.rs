@@ -2,14 +2,17 @@
 //! quadratic costs, a "cycle" resting at the equilibrium has the value Hessian of the discrete
 //! algebraic Riccati equation at every point, and zero gradient.
 
-use ihmpc::model::Const;
 use ihmpc::cycle::{InverseDynamicsOptions, LimitCycle, Ring};
+use ihmpc::model::Const;
 use ihmpc::model::{Matrix, Vector};
 use ihmpc::value::{self, ValueFitOptions};
 use ihmpc_paper::systems::lqr::Lqr;
 
 /// A "cycle" of `n` points resting at the equilibrium of an LQR problem.
-fn rest_cycle<const NX: usize, const NU: usize>(sys: &Lqr<NX, NU>, n: usize) -> LimitCycle<Const<NX>, Const<NU>> {
+fn rest_cycle<const NX: usize, const NU: usize>(
+    sys: &Lqr<NX, NU>,
+    n: usize,
+) -> LimitCycle<Const<NX>, Const<NU>> {
     let ring = Ring::periodic(vec![Vector::<NX>::zeros(); n]);
     LimitCycle::evaluate(sys, sys, &ring, &InverseDynamicsOptions::default()).unwrap()
 }

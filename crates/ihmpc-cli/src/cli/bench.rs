@@ -3,7 +3,7 @@
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use ihmpc::ddp::{Ddp, DdpOptions, WarmStart};
-use ihmpc::model::Const;
+use ihmpc::model::{Alloc, Const, DefaultAllocator, Dim, Dyn, RuntimeSized, VectorOf};
 use ihmpc::model::{
     Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector,
 };
@@ -192,7 +192,7 @@ fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json:
             let init: Vec<Vector<NU>> = (0..a.horizon)
                 .map(|_| Vector::<NU>::from_fn(|_, _| gauss()))
                 .collect();
-            time_solve(a, &sys, &x0, &init)
+            time_both(a, &sys, &x0, &init)
         }
         Problem::Crocoddyl => {
             let sys = AffineQuadratic::<NX, NU>::crocoddyl();
@@ -204,7 +204,7 @@ fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json:
                 }
             });
             let init = vec![Vector::<NU>::zeros(); a.horizon];
-            let mut out = time_solve(a, &sys, &x0, &init)?;
+            let mut out = time_both(a, &sys, &x0, &init)?;
             if (NX, NU, a.horizon) == (12, 3, 100) {
                 let (j0, j1) = CROCODDYL_12_3_100;
                 let (c0, c1) = (out["initial_cost"].as_f64(), out["cost_after_iteration"].as_f64());
@@ -220,7 +220,10 @@ fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json:
     }
 }
 
-fn time_solve<M, const NX: usize, const NU: usize>(
+/// The timing of [`time_solve`] on the fixed-size problem, and the same problem through the
+/// runtime-sized path (`Dyn` dimensions, [`RuntimeSized`]) as `runtime_sized_*` fields; the two
+/// must reach the same costs.
+fn time_both<M, const NX: usize, const NU: usize>(
     a: &LqrArgs,
     sys: &M,
     x0: &Vector<NX>,
@@ -229,12 +232,58 @@ fn time_solve<M, const NX: usize, const NU: usize>(
 where
     M: Dynamics<Const<NX>, Const<NU>> + RunningCost<Const<NX>, Const<NU>> + TerminalCost<Const<NX>>,
 {
+    let (fixed, costs) = time_solve(a, sys, Const::<NX>, Const::<NU>, x0, init)?;
+    let runtime = RuntimeSized::<_, NX, NU>::new(sys);
+    let x0d = VectorOf::<Dyn>::from_column_slice(x0.as_slice());
+    let initd: Vec<VectorOf<Dyn>> = init
+        .iter()
+        .map(|u| VectorOf::<Dyn>::from_column_slice(u.as_slice()))
+        .collect();
+    let (dynamic, dyn_costs) = time_solve(a, &runtime, Dyn(NX), Dyn(NU), &x0d, &initd)?;
+    if costs != dyn_costs {
+        bail!("the runtime-sized path reached the costs {dyn_costs:?}, the fixed-size one {costs:?}");
+    }
+    Ok(json!({
+        "benchmark": "lqr_ddp_iteration",
+        "problem": format!("{:?}", a.problem).to_lowercase(),
+        "nx": NX,
+        "nu": NU,
+        "horizon": a.horizon,
+        "variant": format!("{:?}", a.variant).to_lowercase(),
+        "repeats": a.repeats,
+        "warmup": a.warmup,
+        "median_iteration_seconds": quantile(&fixed, 0.5),
+        "p10_iteration_seconds": quantile(&fixed, 0.1),
+        "p90_iteration_seconds": quantile(&fixed, 0.9),
+        "runtime_sized_median_iteration_seconds": quantile(&dynamic, 0.5),
+        "runtime_sized_p10_iteration_seconds": quantile(&dynamic, 0.1),
+        "runtime_sized_p90_iteration_seconds": quantile(&dynamic, 0.9),
+        "initial_cost": costs.0,
+        "cost_after_iteration": costs.1,
+        "timed": "Ddp::solve with max_iterations = 1 from the same controls: rollout, derivatives, backward pass, forward pass with line search; runtime_sized_*: the same problem with Dyn dimensions through RuntimeSized",
+    }))
+}
+
+/// Sorted times of one DDP iteration on `sys` (dimensions `nx`, `nu`) and the costs before
+/// and after it.
+fn time_solve<M, X: Dim, U: Dim>(
+    a: &LqrArgs,
+    sys: &M,
+    nx: X,
+    nu: U,
+    x0: &VectorOf<X>,
+    init: &[VectorOf<U>],
+) -> Result<(Vec<f64>, (f64, f64))>
+where
+    M: Dynamics<X, U> + RunningCost<X, U> + TerminalCost<X>,
+    DefaultAllocator: Alloc<X, U>,
+{
     let options = DdpOptions {
         second_order: matches!(a.variant, Variant::Ddp),
         max_iterations: 1,
         ..DdpOptions::default()
     };
-    let mut ddp = Ddp::<Const<NX>, Const<NU>>::new(a.horizon, options)?;
+    let mut ddp = Ddp::with_dims(nx, nu, a.horizon, options)?;
     let mut times = Vec::with_capacity(a.repeats);
     let mut last = None;
     for r in 0..a.warmup + a.repeats {
@@ -251,22 +300,7 @@ where
         bail!("the timed solve did not perform exactly one accepted iteration: {s:?}");
     }
     times.sort_by(f64::total_cmp);
-    Ok(json!({
-        "benchmark": "lqr_ddp_iteration",
-        "problem": format!("{:?}", a.problem).to_lowercase(),
-        "nx": NX,
-        "nu": NU,
-        "horizon": a.horizon,
-        "variant": format!("{:?}", a.variant).to_lowercase(),
-        "repeats": a.repeats,
-        "warmup": a.warmup,
-        "median_iteration_seconds": quantile(&times, 0.5),
-        "p10_iteration_seconds": quantile(&times, 0.1),
-        "p90_iteration_seconds": quantile(&times, 0.9),
-        "initial_cost": s.initial_cost,
-        "cost_after_iteration": s.cost,
-        "timed": "Ddp::solve with max_iterations = 1 from the same controls: rollout, derivatives, backward pass, forward pass with line search",
-    }))
+    Ok((times, (s.initial_cost, s.cost)))
 }
 
 macro_rules! dispatch_lqr {

@@ -26,11 +26,11 @@
 //! Every answer that took the session says for how long, at most, it held it at a time:
 //! `Server-Timing: hold;dur=MILLISECONDS`.
 
-use ihmpc::model::Const;
 use super::http::{self, Hosts, Request, Response};
 use ihmpc::controller::Ihmpc;
 use ihmpc::controller::closed_loop;
 use ihmpc::error::{Error, Result};
+use ihmpc::model::Const;
 use ihmpc::model::{RunningCost, Vector};
 use ihmpc::value::ValueModel;
 use ihmpc_paper::experiments::hopper::{GaitStage, ValueStage};

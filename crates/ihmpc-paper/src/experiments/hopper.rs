@@ -980,7 +980,12 @@ where
 /// the fitted value models (iLQR coefficients, eq. 11 without the tensor terms): zero at every
 /// point when the cycle's controls are optimal for the value models, which is the condition for
 /// IHMPC started on the cycle to stay on it. Returns `max_i |k(i)|` and `max_i |Q_u(i)|`.
-pub fn cycle_stationarity<D, C>(dynamics: &D, cost: &C, value: &ValueModel<Const<NX>, Const<NU>>, mu: f64) -> (f64, f64)
+pub fn cycle_stationarity<D, C>(
+    dynamics: &D,
+    cost: &C,
+    value: &ValueModel<Const<NX>, Const<NU>>,
+    mu: f64,
+) -> (f64, f64)
 where
     D: Dynamics<Const<NX>, Const<NU>>,
     C: RunningCost<Const<NX>, Const<NU>>,

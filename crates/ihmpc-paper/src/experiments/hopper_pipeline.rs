@@ -18,7 +18,6 @@
 //! `model_error/`, `plain_mpc/`) with `trajectory.json`, `outcome.json` (runs only),
 //! `filmstrip.png`, `filmstrip.svg` and `animation.gif`.
 
-use ihmpc::model::Const;
 use super::hopper::{self as stages, GaitConfig, GaitStage, GaitSummary, ValueStage};
 use super::hopper_trials::{
     Controller, Criterion, Offline, Outcome, PushSchedule, RecoveryStart, StartDistribution, StartKind,
@@ -26,6 +25,7 @@ use super::hopper_trials::{
 };
 use crate::systems::hopper::{Hopper, HopperConfig, Integrator, NU, NX, Trajectory};
 use ihmpc::error::{Error, Result};
+use ihmpc::model::Const;
 use ihmpc::model::Vector;
 use ihmpc::value::{FitReport, ValueModel};
 use rayon::prelude::*;
@@ -150,7 +150,11 @@ impl PipelineConfig {
     }
 
     /// The closed-loop settings of these experiments ([`Offline`]) around `gait` and `value`.
-    pub fn offline<'a>(&self, gait: &'a GaitStage, value: &'a ValueModel<Const<NX>, Const<NU>>) -> Offline<'a> {
+    pub fn offline<'a>(
+        &self,
+        gait: &'a GaitStage,
+        value: &'a ValueModel<Const<NX>, Const<NU>>,
+    ) -> Offline<'a> {
         Offline {
             gait,
             value,

@@ -297,7 +297,9 @@ where
             self.cold_start(x)
         }?;
         self.warm = true;
-        self.phase = self.value.nearest(&self.ddp.states()[self.ddp.horizon()], &self.weights);
+        self.phase = self
+            .value
+            .nearest(&self.ddp.states()[self.ddp.horizon()], &self.weights);
         Ok(summary)
     }
 
@@ -353,7 +355,9 @@ where
                 let (xi, u) = (&done[i], &mut self.scratch[i]);
                 match candidate {
                     Start::Current => u.copy_from(&self.ddp.controls()[i]),
-                    Start::Feedback => self.value.linear_feedback_into(xi, &self.weights, u, &mut self.dx),
+                    Start::Feedback => self
+                        .value
+                        .linear_feedback_into(xi, &self.weights, u, &mut self.dx),
                     Start::Cycle => u.copy_from(&self.value.controls[(p + i) % n]),
                 }
                 if let Some(l) = &self.ddp.options().limits {

@@ -347,7 +347,6 @@ where
         }
         Ok(())
     }
-
 }
 
 impl<X: Dim, U: Dim> LimitCycle<X, U>
@@ -432,7 +431,6 @@ impl<const NX: usize, const NU: usize> LimitCycle<Const<NX>, Const<NU>> {
         out.summarise();
         Ok(out)
     }
-
 }
 
 /// Optimise a limit cycle from `init` with the penalty continuation of §III-B.

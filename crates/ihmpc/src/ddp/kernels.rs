@@ -28,13 +28,14 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len();
     let b = &b[..n];
     let mut acc = [0.0, 0.0];
-    for c in 0..n / 2 {
-        let x = [a[2 * c] * b[2 * c], a[2 * c + 1] * b[2 * c + 1]];
-        acc = [acc[0] + x[0], acc[1] + x[1]];
+    let (pa, pb) = (a.chunks_exact(2), b.chunks_exact(2));
+    let (ta, tb) = (pa.remainder(), pb.remainder());
+    for (x, y) in pa.zip(pb) {
+        acc = [acc[0] + x[0] * y[0], acc[1] + x[1] * y[1]];
     }
     let mut s = acc[0] + acc[1];
-    if n % 2 == 1 {
-        s += a[n - 1] * b[n - 1];
+    if let (Some(x), Some(y)) = (ta.first(), tb.first()) {
+        s += x * y;
     }
     s
 }
@@ -79,7 +80,7 @@ fn mul_rows<const W: usize>(
 }
 
 /// `out = beta c + a b`, column by column as sums of scaled columns of `a` (`c` is not read
-/// when `beta` is `None`), rows in blocks of 8, 4, 2 and 1. Every entry is the same sum in the
+/// when `beta` is `None`), rows in blocks of 16, 12, 8, 4, 2 and 1. Every entry is the same sum in the
 /// same order whatever the block, so compile-time and run-time sizes give the same bits.
 #[inline(always)]
 fn mul_impl<R: Dim, K: Dim, C: Dim>(
@@ -100,7 +101,15 @@ fn mul_impl<R: Dim, K: Dim, C: Dim>(
         let bj = &b[j * k..(j + 1) * k];
         let cj = c.map(|(beta, c)| (beta, &c[j * r..(j + 1) * r]));
         let mut i0 = 0;
-        while i0 + 8 <= r {
+        while i0 + 16 <= r {
+            mul_rows::<16>(oj, cj, a, r, bj, i0);
+            i0 += 16;
+        }
+        if i0 + 12 <= r {
+            mul_rows::<12>(oj, cj, a, r, bj, i0);
+            i0 += 12;
+        }
+        if i0 + 8 <= r {
             mul_rows::<8>(oj, cj, a, r, bj, i0);
             i0 += 8;
         }

@@ -413,3 +413,19 @@ where
         (**self).quadratize_into(x, u, out)
     }
 }
+
+impl<T, X: Dim> TerminalCost<X> for &T
+where
+    T: TerminalCost<X> + ?Sized,
+    DefaultAllocator: Allocator<X> + Allocator<X, X>,
+{
+    fn cost(&self, x: &VectorOf<X>) -> f64 {
+        (**self).cost(x)
+    }
+    fn quadratize(&self, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
+        (**self).quadratize(x)
+    }
+    fn quadratize_into(&self, x: &VectorOf<X>, g: &mut VectorOf<X>, h: &mut MatrixOf<X, X>) -> f64 {
+        (**self).quadratize_into(x, g, h)
+    }
+}

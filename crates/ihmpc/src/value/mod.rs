@@ -18,8 +18,8 @@ use crate::ddp::{backward_step, q_coefficients};
 use crate::error::{Error, Result};
 use crate::linalg::cyclic;
 use crate::model::{
-    Alloc, Contraction, CostQuadratic, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf,
-    RunningCost, VectorOf, all_finite, zeros, zeros_mat,
+    Alloc, Contraction, CostQuadratic, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf, RunningCost,
+    VectorOf, all_finite, zeros, zeros_mat,
 };
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -643,7 +643,12 @@ where
         Some(m) if m.vx.iter().any(|g| g.len() != dim.value()) => Err(Error::Dimension {
             field: "initial value model gradients".into(),
             expected: dim.value(),
-            got: m.vx.iter().map(|g| g.len()).find(|&l| l != dim.value()).unwrap_or(0),
+            got: m
+                .vx
+                .iter()
+                .map(|g| g.len())
+                .find(|&l| l != dim.value())
+                .unwrap_or(0),
         }),
         Some(m) => Ok((m.vx.clone(), m.vxx.clone())),
         None => Ok((vec![zeros(dim); n], vec![zeros_mat(dim, dim); n])),
