@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
 use ihmpc::model::{Dynamics, Vector};
-use ihmpc_paper::systems::hopper::{self as hop, Hopper, HopperConfig, NU, NX, TorqueLimit, Trajectory};
+use ihmpc_paper::systems::hopper::{Hopper, HopperConfig, NU, NX, TorqueLimit, Trajectory};
 use serde_json::json;
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
@@ -246,16 +246,6 @@ struct StepLine {
     control: serde_json::Value,
 }
 
-/// Names of the end spheres of [`hop::StepReport::impulses`], in their order.
-const SPHERE_NAMES: [&str; hop::dynamics::NC] = [
-    "foot_lower",
-    "foot_upper",
-    "lower_leg_lower",
-    "lower_leg_upper",
-    "upper_leg_lower",
-    "upper_leg_upper",
-];
-
 /// Options of the hopper benchmark (`ihmpc bench hopper`).
 #[derive(Args, Debug)]
 pub struct HopperBenchArgs {
@@ -316,53 +306,9 @@ pub fn run(args: HopperArgs) -> Result<()> {
     }
 }
 
-fn model_json(h: &Hopper) -> serde_json::Value {
-    let cfg = h.config();
-    let segs: Vec<_> = h
-        .segments()
-        .iter()
-        .zip(["foot", "lower_leg", "upper_leg"])
-        .map(|(s, name)| {
-            json!({"name": name, "length_m": s.length, "radius_m": s.radius, "mass_kg": s.mass,
-                   "inertia_kg_m2": s.inertia})
-        })
-        .collect();
-    json!({
-        "segments": segs,
-        "total_mass_kg": h.total_mass(),
-        "inertia_rule": "about each segment's centre; default m (3 r^2 + L^2) / 12 (solid cylinder of radius r, length L)",
-        "mass_rule": "default density * pi r^2 (L + r), density 1000 kg/m^3 (reproduces Table I)",
-        "friction": cfg.friction,
-        "joint_limits": cfg.joint_limits,
-        "sigma_m_per_s": cfg.sigma,
-        "sigma_meaning": "standard deviation of Gaussian noise on the velocity-level complementarity rows \
-                          of the stochastic LCP; with a soft contact on the rows' velocity gap/tau + damping v_n +/- mu v_t \
-                          (a smoothing of about sigma * tau of gap), with impulse time stepping on gap/h + ... at \
-                          sigma h / time_step per substep",
-        "contact": "ground plane z = 0 against both end spheres of every capsule (6 candidates); Coulomb friction \
-                    as the 2-D pyramid (exact cone); Gaussian-smoothed complementarity at the predicted end of each \
-                    substep solved by Newton's method to 1e-12 m/s; with contact_time_constant tau > 0 a soft contact \
-                    whose impulse over a substep h is h/tau of the one-step-tau impulse (spring m/tau^2, damper \
-                    damping m/tau at a contact of effective mass m), else impulse time stepping",
-        "contact_time_constant_s": cfg.contact_time_constant,
-        "contact_damping": cfg.contact_damping,
-        "time_step_s": cfg.time_step,
-        "substeps": cfg.substeps,
-        "gravity_m_per_s2": cfg.gravity,
-        "integrator": cfg.integrator,
-        "integrator_meaning": cfg.integrator.describe(),
-        "torque_limit_n_m": cfg.torque_limit,
-        "penetration_tolerance_m": hop::PENETRATION_TOLERANCE,
-        "state_layout": hop::STATE_LAYOUT,
-        "control_layout": hop::CONTROL_LAYOUT,
-        "reference_point": "the centre of the foot's lower end sphere; angles: rotation about +y, \
-                            segment direction (sin phi, cos phi) in (x, z); all zero = standing straight up",
-    })
-}
-
 fn model(a: &ModelArgs) -> Result<()> {
     let h = a.source.hopper()?;
-    println!("{}", serde_json::to_string_pretty(&model_json(&h))?);
+    println!("{}", serde_json::to_string_pretty(&h.describe())?);
     Ok(())
 }
 
@@ -429,24 +375,10 @@ fn step(a: &StepArgs) -> Result<()> {
         if !next.iter().all(|v| v.is_finite()) {
             bail!("stdin line {lineno}: the step produced a non-finite state");
         }
-        let next_vec: Vec<f64> = next.iter().copied().collect();
         let line = if a.report {
-            let impulses: Vec<_> = report
-                .impulses
-                .iter()
-                .zip(SPHERE_NAMES)
-                .map(|(c, name)| json!({"sphere": name, "normal": c.normal, "tangential": c.tangential}))
-                .collect();
-            json!({
-                "next_state": next_vec,
-                "energy": h.energy(&x),
-                "next_energy": h.energy(&next),
-                "torque_work": h.torque_work(&x, &u, &next),
-                "in_contact": report.in_contact,
-                "impulses": impulses,
-            })
+            h.report_json(&x, &u, &report)
         } else {
-            json!({ "next_state": next_vec })
+            json!({ "next_state": next.iter().copied().collect::<Vec<f64>>() })
         };
         writeln!(out, "{line}")?;
         out.flush()?;

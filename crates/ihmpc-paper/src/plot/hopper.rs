@@ -174,6 +174,53 @@ fn filmstrip<DB: DrawingBackend>(
     Ok(())
 }
 
+/// One frame of an animation: the pose `x` on a white background, the camera following the
+/// centre of mass, `label` in the top left corner.
+fn frame<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    hopper: &Hopper,
+    x: &Vector<NX>,
+    label: &str,
+) -> Result<()> {
+    area.fill(&WHITE).map_err(draw_err)?;
+    let (com, _) = hopper.com(x);
+    draw_pose(area, hopper, x, com[0], label)
+}
+
+/// Largest width or height (pixels) of a frame drawn by [`render_frame`].
+pub const MAX_FRAME_PIXELS: u32 = 4096;
+
+/// One frame of the animations of [`draw_trajectory`] (the pose `x`, the camera following its
+/// centre of mass, `label` in the top left corner) drawn in memory: `width * height` pixels,
+/// row by row from the top, 3 bytes (red, green, blue) each.
+pub fn render_frame(
+    hopper: &Hopper,
+    x: &Vector<NX>,
+    label: &str,
+    width: u32,
+    height: u32,
+) -> Result<Vec<u8>> {
+    for (name, v) in [("width", width), ("height", height)] {
+        if v == 0 || v > MAX_FRAME_PIXELS {
+            return Err(Error::invalid(
+                name,
+                format!("must be between 1 and {MAX_FRAME_PIXELS} pixels, got {v}"),
+            ));
+        }
+    }
+    if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+        return Err(Error::invalid(format!("state[{i}]"), "must be finite"));
+    }
+    super::init_fonts();
+    let mut buffer = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (width, height)).into_drawing_area();
+        frame(&root, hopper, x, label)?;
+        root.present().map_err(draw_err)?;
+    }
+    Ok(buffer)
+}
+
 /// A temporary name beside `path` keeping its extension (the encoder is chosen by it).
 fn temp_beside(path: &Path) -> PathBuf {
     let part = |s: Option<&std::ffi::OsStr>| s.map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -257,15 +304,7 @@ pub fn draw_trajectory(
             .map_err(draw_err)?
             .into_drawing_area();
         for i in (0..states.len()).step_by(stride) {
-            root.fill(&WHITE).map_err(draw_err)?;
-            let (com, _) = hopper.com(&states[i]);
-            draw_pose(
-                &root,
-                hopper,
-                &states[i],
-                com[0],
-                &format!("t = {:.2} s", i as f64 * dt),
-            )?;
+            frame(&root, hopper, &states[i], &format!("t = {:.2} s", i as f64 * dt))?;
             root.present().map_err(draw_err)?;
         }
     }
@@ -284,6 +323,29 @@ mod tests {
         assert_eq!(frame_indices(100, 0), Vec::<usize>::new());
         assert_eq!(frame_indices(3, 8), vec![0, 1, 2]);
         assert_eq!(frame_indices(100, 8).len(), 8);
+    }
+
+    #[test]
+    fn a_frame_in_memory_shows_the_hopper_and_refuses_bad_sizes() {
+        let h = Hopper::paper();
+        let mut x = Vector::<NX>::zeros();
+        x[1] = 0.07;
+        let (w, ht) = (200, 300);
+        let rgb = render_frame(&h, &x, "t = 0", w, ht).unwrap();
+        assert_eq!(rgb.len(), (w * ht * 3) as usize);
+        // The foot's colour is drawn, and white is the background.
+        let px = |i: usize| [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]];
+        let colours: Vec<[u8; 3]> = (0..(w * ht) as usize).map(px).collect();
+        let foot = SEGMENT_COLOURS[0];
+        assert!(colours.contains(&[foot.0, foot.1, foot.2]));
+        assert!(colours.contains(&[255, 255, 255]));
+        for (w, ht, what) in [(0, 10, "width"), (10, MAX_FRAME_PIXELS + 1, "height")] {
+            let e = render_frame(&h, &x, "", w, ht).unwrap_err().to_string();
+            assert!(e.contains(what), "{e}");
+        }
+        x[3] = f64::NAN;
+        let e = render_frame(&h, &x, "", 10, 10).unwrap_err().to_string();
+        assert!(e.contains("state[3]"), "{e}");
     }
 
     #[test]

@@ -34,6 +34,7 @@ pub mod config;
 pub mod conserving;
 pub mod contact;
 pub mod cost;
+pub mod describe;
 pub mod dual;
 pub mod dynamics;
 pub mod trajectory;
@@ -43,6 +44,7 @@ pub use config::{
     TorqueLimit,
 };
 pub use cost::HopperCost;
+pub use describe::SPHERE_NAMES;
 pub use trajectory::Trajectory;
 
 use conserving::{Chain, Phase};
