@@ -1,0 +1,59 @@
+"""Infinite-horizon model predictive control for periodic tasks with contacts.
+
+Python bindings of the ``ihmpc`` library (Erez, Tassa and Todorov, *Infinite-Horizon Model
+Predictive Control for Periodic Tasks with Contacts*, RSS 2011):
+
+- :class:`Hopper`: the paper's planar hopper (§VII-B, Table I) with smoothed contacts;
+- :class:`Point2d`: the 2D problem of §VII-A;
+- :func:`offline`: the offline stage of the hopper, its optimal limit cycle (§III-B) and the
+  quadratic value models around it (§VI), as an :class:`Offline`;
+- :class:`Planner`: IHMPC (§V) or plain MPC (§IV) with the planner contract ``plan(x)`` /
+  ``action(x)``;
+- :func:`closed_loop`: the library's closed loop of a planner driving a plant;
+- the gymnasium environment ``ihmpc/Hopper-v0`` (:mod:`ihmpc.gym`), registered on import when
+  gymnasium is installed.
+
+Arrays go in and out as numpy float64; errors are Python exceptions carrying the library's
+message, which names the offending argument.
+"""
+
+from ._ihmpc import (
+    DIVERGED_SPEED,
+    Hopper,
+    Offline,
+    Planner,
+    Point2d,
+    __version__,
+    closed_loop,
+    offline,
+)
+
+__all__ = [
+    "DIVERGED_SPEED",
+    "Hopper",
+    "Offline",
+    "Planner",
+    "Point2d",
+    "__version__",
+    "closed_loop",
+    "offline",
+]
+
+#: The id of the hopper environment in gymnasium's registry.
+HOPPER_ENV_ID = "ihmpc/Hopper-v0"
+
+
+def _register_environments() -> None:
+    try:
+        import gymnasium
+    except ImportError:  # gymnasium is optional: `pip install ihmpc[gym]`
+        return
+    if HOPPER_ENV_ID not in gymnasium.registry:
+        gymnasium.register(
+            id=HOPPER_ENV_ID,
+            entry_point="ihmpc.gym:HopperEnv",
+            max_episode_steps=1000,
+        )
+
+
+_register_environments()
