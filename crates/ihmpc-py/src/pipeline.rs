@@ -206,7 +206,7 @@ impl Offline {
 
 #[pymethods]
 impl Offline {
-    /// Read an offline stage written by ``save``.
+    /// Read an offline stage (cycle §III-B, value models §VI) written by ``save``.
     #[staticmethod]
     fn load(path: PathBuf) -> PyResult<Self> {
         let text = ihmpc::io::read_to_string(&path).py()?;
@@ -216,13 +216,13 @@ impl Offline {
         Self::from_saved(saved)
     }
 
-    /// Write everything (settings, cycle, value models, reports) to a JSON file, atomically;
+    /// Write everything (settings, cycle of §III-B, value models of §VI, reports) to a JSON file, atomically;
     /// ``Offline.load(path)`` reads it back to the last bit.
     fn save(&self, path: PathBuf) -> PyResult<()> {
         ihmpc::io::write_json(&path, &self.saved()).py()
     }
 
-    /// The complete pipeline settings this stage was made with (defaults filled in), a dict
+    /// The complete pipeline settings (§VII-B's experiment) this stage was made with (defaults filled in), a dict
     /// that ``ihmpc.offline`` takes back.
     #[getter]
     fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
@@ -235,52 +235,52 @@ impl Offline {
         self.gait.cycle.len()
     }
 
-    /// Control time step ``h`` (s).
+    /// Control time step ``h`` (s; §VII-B: 0.02).
     #[getter]
     fn time_step(&self) -> f64 {
         self.gait.hopper.time_step()
     }
 
-    /// Period of the cycle, ``N h`` (s).
+    /// Period of the cycle (§III-B), ``N h`` (s).
     #[getter]
     fn period(&self) -> f64 {
         self.gait.cycle.len() as f64 * self.gait.hopper.time_step()
     }
 
-    /// Mean forward speed of the gait: the closing shift over the period (m/s).
+    /// Mean forward speed of the gait (§VII-B): the closing shift over the period (m/s).
     #[getter]
     fn speed(&self) -> f64 {
         self.gait.summary.mean_speed
     }
 
-    /// The cycle's states ``x(1..N)``, shape (N, 10); the successor of the last is
+    /// The cycle's states ``x(1..N)`` (§III-B), shape (N, 10); the successor of the last is
     /// ``states[0] + shift``.
     #[getter]
     fn states<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         rows(py, &self.gait.cycle.states)
     }
 
-    /// The cycle's controls ``u(1..N)`` (N m), shape (N, 2).
+    /// The cycle's controls ``u(1..N)`` (§III-B, N m), shape (N, 2).
     #[getter]
     fn controls<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         rows(py, &self.gait.cycle.controls)
     }
 
-    /// The closing translation of the cycle, shape (10,): one period moves the hopper by
+    /// The closing translation of the cycle (§III-B), shape (10,): one period moves the hopper by
     /// ``shift[0]`` metres.
     #[getter]
     fn shift<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         array1(py, &self.gait.cycle.shift)
     }
 
-    /// Target speed ``v*`` of the task cost (m/s; calibrated so that the gait hops at the
+    /// Target speed ``v*`` of the task cost of §VII-B (m/s; calibrated so that the gait hops at the
     /// settings' ``gait.gait_speed`` unless ``gait.target_speed`` is fixed).
     #[getter]
     fn target_speed(&self) -> f64 {
         self.gait.cost.target_speed
     }
 
-    /// Whether the speed calibration reached the requested gait speed (``None``: none asked).
+    /// Whether the speed calibration (§VII-B's 1 m/s as a constraint) reached the requested gait speed (``None``: none asked).
     #[getter]
     fn speed_calibrated(&self) -> Option<bool> {
         self.gait.speed_calibrated
@@ -292,14 +292,14 @@ impl Offline {
         self.gait.cycle.average_cost
     }
 
-    /// Summary numbers of the gait (speed, cost, contact and flight steps, torques, angle
+    /// Summary numbers of the gait of §VII-B (speed, cost, contact and flight steps, torques, angle
     /// ranges, ...) as a dict.
     #[getter]
     fn summary<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         to_python(py, &self.gait.summary)
     }
 
-    /// Wall-clock seconds of the stages: ``{"cycle": ..., "backward": ..., "least_squares": ...}``.
+    /// Wall-clock seconds of the stages (§III-B, §VI): ``{"cycle": ..., "backward": ..., "least_squares": ...}``.
     #[getter]
     fn seconds<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
@@ -327,14 +327,14 @@ impl Offline {
         Ok(d)
     }
 
-    /// The planners' model of the cycle (the paper's hopper in 3 substeps per step).
+    /// The planners' model of the cycle (the paper's §VII-B hopper in 3 substeps per step).
     fn model(&self) -> Hopper {
         Hopper {
             inner: self.gait.hopper.clone(),
         }
     }
 
-    /// The plant of the closed-loop experiments: the planners' model with the settings'
+    /// The plant of the closed-loop experiments (§VII-B, §VII-C): the planners' model with the settings'
     /// ``plant`` time stepping (10 substeps by default, the plant of ``ihmpc hopper run``).
     fn plant(&self) -> PyResult<Hopper> {
         Ok(Hopper {
@@ -358,7 +358,7 @@ impl Offline {
         Ok(array1(py, &v.linear_feedback(&state(x)?, &v.default_weights())))
     }
 
-    /// Index of the cycle point nearest to ``x`` (each coordinate in units of its spread over
+    /// Index of the cycle point nearest to ``x`` (the terminal cost's choice, §V) (each coordinate in units of its spread over
     /// the cycle, the horizontal position ignored, angles modulo a turn).
     fn nearest(&self, x: &Bound<'_, PyAny>) -> PyResult<usize> {
         let v = &self.fit.value;
@@ -441,13 +441,13 @@ impl Planner {
         })
     }
 
-    /// Planning horizon (steps).
+    /// Planning horizon (steps; §VII-B: 10).
     #[getter]
     fn horizon(&self) -> usize {
         self.horizon
     }
 
-    /// ``"ihmpc"`` or ``"mpc"``.
+    /// ``"ihmpc"`` (§V) or ``"mpc"`` (§IV).
     #[getter]
     fn controller(&self) -> &'static str {
         match self.controller {
@@ -456,14 +456,14 @@ impl Planner {
         }
     }
 
-    /// Whether every plan starts from the cheapest of the shifted plan and two guesses from the
+    /// Whether every plan (§V) starts from the cheapest of the shifted plan and two guesses from the
     /// cycle (``false``: the paper's shift-only warm start).
     #[getter]
     fn restart_every_step(&self) -> bool {
         self.restart_every_step
     }
 
-    /// The offline stage the planner was made from.
+    /// The offline stage (§III-B, §VI) the planner was made from.
     #[getter]
     fn offline(&self, py: Python<'_>) -> Py<Offline> {
         self.offline.clone_ref(py)
@@ -493,24 +493,24 @@ impl Planner {
         Ok(array1(py, &self.inner.action(&state(x)?)))
     }
 
-    /// Forget the warm start: the next plan starts cold, from the cycle.
+    /// Forget the warm start (§IV): the next plan starts cold, from the cycle.
     fn reset(&mut self) {
         self.inner.reset();
     }
 
-    /// The current plan's states, shape (horizon + 1, 10).
+    /// The current plan's states (§V), shape (horizon + 1, 10).
     #[getter]
     fn plan_states<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         rows(py, self.inner.workspace().states())
     }
 
-    /// The current plan's controls, shape (horizon, 2).
+    /// The current plan's controls (§V), shape (horizon, 2).
     #[getter]
     fn plan_controls<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         rows(py, self.inner.workspace().controls())
     }
 
-    /// The current plan's feedback gains ``K``, shape (horizon, 2, 10).
+    /// The current plan's feedback gains ``K`` (eq. 12), shape (horizon, 2, 10).
     #[getter]
     fn plan_gains<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f64>> {
         stack(py, self.inner.workspace().gains())

@@ -35,7 +35,7 @@ pub struct Hopper {
 }
 
 impl Hopper {
-    /// The model from a configuration.
+    /// The model (§VII-B) from a configuration.
     pub fn from_config(config: HopperConfig) -> PyResult<Self> {
         Ok(Hopper {
             inner: hop::Hopper::new(config).py()?,
@@ -74,13 +74,13 @@ impl Hopper {
         Ok(h)
     }
 
-    /// State dimension (10).
+    /// State dimension (10: the hopper's state layout, §VII-B).
     #[classattr]
     fn nx() -> usize {
         NX
     }
 
-    /// Control dimension (2).
+    /// Control dimension (2: the ankle and knee torques, §VII-B).
     #[classattr]
     fn nu() -> usize {
         NU
@@ -92,19 +92,20 @@ impl Hopper {
         self.inner.time_step()
     }
 
-    /// Whether the ground is simulated (``contact=False`` removes it).
+    /// Whether the ground contact of §VII-B is simulated (``contact=False`` removes it).
     #[getter]
     fn contact(&self) -> bool {
         self.inner.has_contact()
     }
 
-    /// The hinge torque limit (N m), or ``None`` when unlimited (the paper).
+    /// The hinge torque limit (N m), or ``None`` when unlimited (the paper's §VII-B hopper).
     #[getter]
     fn torque_limit(&self) -> Option<f64> {
         self.inner.config().torque_limit.value()
     }
 
-    /// The model's settings (the fields of the TOML model file) as a dict.
+    /// The model's settings (the fields of the TOML model file: Table I's segments, §VII-B's
+    /// contact and time step) as a dict.
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         to_python(py, self.inner.config())
     }
@@ -141,7 +142,7 @@ impl Hopper {
         Ok((array1(py, &lin.next), array2(py, &lin.fx), array2(py, &lin.fu)))
     }
 
-    /// Mechanical energy (J): kinetic plus gravitational, plus the potential of the soft
+    /// Mechanical energy (J) of the §VII-B model: kinetic plus gravitational, plus the potential of the soft
     /// hinge limits if the model has them.
     fn energy(&self, x: &Bound<'_, PyAny>) -> PyResult<f64> {
         Ok(self.inner.energy(&state(x)?))
@@ -154,19 +155,20 @@ impl Hopper {
         Ok((PyArray1::from_slice(py, &p), PyArray1::from_slice(py, &v)))
     }
 
-    /// Height of the lowest capsule point above the ground (m; negative inside it).
+    /// Height of the lowest capsule point above the ground plane of §VII-B (m; negative inside
+    /// it).
     fn clearance(&self, x: &Bound<'_, PyAny>) -> PyResult<f64> {
         Ok(self.inner.clearance(&state(x)?))
     }
 
-    /// Refuse a state the plant does not take: a coordinate not finite, or a capsule more
+    /// Refuse a state the plant (§VII-B) does not take: a coordinate not finite, or a capsule more
     /// than 2 cm inside the ground (``ValueError`` naming ``x``).
     fn check_state(&self, x: &Bound<'_, PyAny>) -> PyResult<()> {
         let x = state(x)?;
         self.inner.check_state(&x, "x").py()
     }
 
-    /// Whether a state counts as diverged in the closed-loop experiments: a coordinate not
+    /// Whether a state counts as diverged in the closed-loop experiments (§VII-B, §VII-C): a coordinate not
     /// finite or a velocity beyond 1000 m/s or rad/s.
     #[staticmethod]
     fn diverged(x: &Bound<'_, PyAny>) -> PyResult<bool> {
@@ -174,7 +176,7 @@ impl Hopper {
         Ok(hopper_trials::diverged(&Vector::<NX>::from_column_slice(&v)))
     }
 
-    /// One step with what it did, the same dict as a line of ``ihmpc hopper step --report``:
+    /// One step (eq. 1) with what it did, the same dict as a line of ``ihmpc hopper step --report``:
     /// ``next_state`` (10,), ``energy`` and ``next_energy`` (J), ``torque_work`` (J) of the
     /// applied hinge torques, ``in_contact``, and the ground ``impulses`` (N s, normal and
     /// tangential) on each of the six end spheres.
@@ -274,25 +276,25 @@ impl Point2d {
         Ok(Point2d { inner: p })
     }
 
-    /// State dimension (2).
+    /// State dimension (2: position and velocity, §VII-A).
     #[classattr]
     fn nx() -> usize {
         2
     }
 
-    /// Control dimension (1).
+    /// Control dimension (1: the force, §VII-A).
     #[classattr]
     fn nu() -> usize {
         1
     }
 
-    /// Time step ``h`` (s).
+    /// Time step ``h`` (s; §VII-A: 0.055).
     #[getter]
     fn time_step(&self) -> f64 {
         self.inner.h
     }
 
-    /// The settings as a dict.
+    /// The settings of the §VII-A problem as a dict.
     fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         to_python(py, &self.inner)
     }
@@ -314,7 +316,7 @@ impl Point2d {
         Ok(self.inner.cost(&x, &u))
     }
 
-    /// The step and its derivatives: ``(next, fx, fu)`` of shapes (2,), (2, 2), (2, 1).
+    /// The step and its derivatives (eq. 11): ``(next, fx, fu)`` of shapes (2,), (2, 2), (2, 1).
     fn jacobians<'py>(
         &self,
         py: Python<'py>,

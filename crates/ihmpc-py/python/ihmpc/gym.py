@@ -90,10 +90,11 @@ class HopperEnv(gymnasium.Env):
 
     @property
     def state(self) -> np.ndarray:
-        """The current state (a copy)."""
+        """The current state (a copy), in the layout of §VII-B."""
         return self._state.copy()
 
     def _draw_start(self, family: str) -> np.ndarray:
+        """A start of ``family`` drawn with the environment's generator."""
         rng = self.np_random
         if family == "cycle":
             if self.offline is None:
@@ -114,6 +115,8 @@ class HopperEnv(gymnasium.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode: the standing pose or a cycle state (§III-B) at a random phase,
+        perturbed with the seeded generator, or ``options["state"]``."""
         super().reset(seed=seed)
         options = options or {}
         unknown = set(options) - {"state", "start"}
@@ -131,6 +134,8 @@ class HopperEnv(gymnasium.Env):
         return self._state.copy(), {"time": 0.0}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One 20 ms step of the plant (eq. 1) under the torques ``action`` (clipped to the
+        limit); the reward is minus the task's running cost (§VII-B) at the state and action."""
         u = np.clip(np.asarray(action, dtype=np.float64), self.action_space.low, self.action_space.high)
         x = self._state
         reward = -self.plant.task_cost(
@@ -150,6 +155,8 @@ class HopperEnv(gymnasium.Env):
         return self._state.copy(), float(reward), bool(terminated), False, info
 
     def render(self) -> np.ndarray | None:
+        """The current pose as an (height, width, 3) uint8 frame (the project's figures of the
+        hopper, Figs. 1, 4, 5)."""
         if self.render_mode is None:
             gymnasium.logger.warn(
                 "render() called without a render mode: make the environment with render_mode='rgb_array'"
