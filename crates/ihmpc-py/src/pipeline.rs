@@ -155,10 +155,26 @@ impl Offline {
         }
         s.settings.validate().py()?;
         let n = s.cycle.len();
-        if n == 0 || s.cycle.controls.len() != n || s.value.len() != n {
+        let v = &s.value;
+        let lengths = [
+            s.cycle.controls.len(),
+            v.len(),
+            v.controls.len(),
+            v.v.len(),
+            v.vx.len(),
+            v.vxx.len(),
+            v.gains.len(),
+        ];
+        if n == 0 || lengths.iter().any(|&l| l != n) {
             return Err(value_error(
                 "cycle",
-                "the cycle's states, controls and value models must have one entry per point",
+                "the cycle's states and controls and the value models must have one entry per point",
+            ));
+        }
+        if v.invariant.iter().chain(&v.periodic).any(|&i| i >= NX) {
+            return Err(value_error(
+                "value",
+                format!("the invariant and periodic coordinates must be below {NX}"),
             ));
         }
         let hopper = hop::Hopper::new(s.model).py()?;

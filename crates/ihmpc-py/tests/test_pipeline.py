@@ -49,6 +49,11 @@ def test_a_saved_stage_loads_back_to_the_last_bit(offline_stage, tmp_path):
     a = ihmpc.closed_loop(ihmpc.Planner(offline_stage), offline_stage.plant(), START, 30)
     b = ihmpc.closed_loop(ihmpc.Planner(back), back.plant(), START, 30)
     np.testing.assert_array_equal(a["states"], b["states"])
+    saved = json.loads(path.read_text())
+    saved["value"]["gains"].pop()
+    path.write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="^cycle: the cycle's states and controls and the value models"):
+        ihmpc.Offline.load(path)
     path.write_text("{}")
     with pytest.raises(ValueError, match="not a saved offline stage"):
         ihmpc.Offline.load(path)
