@@ -1,6 +1,7 @@
 //! The paper's hopper pipeline: the offline stage (limit cycle §III-B, value models §VI), the
 //! IHMPC planner (§V) and the closed loop.
 
+use ihmpc::model::Const;
 use crate::convert::{OrPyErr, array1, counts, floats, rows, stack, to_json, to_python, value_error, vector};
 use crate::systems::{Hopper, control, state};
 use ihmpc::controller::Ihmpc;
@@ -99,13 +100,13 @@ struct SavedOffline {
     calibration: Vec<[f64; 2]>,
     speed_calibrated: Option<bool>,
     initial: Ring<NX>,
-    cycle: LimitCycle<NX, NU>,
-    fixed_speed_cycle: LimitCycle<NX, NU>,
+    cycle: LimitCycle<Const<NX>, Const<NU>>,
+    fixed_speed_cycle: LimitCycle<Const<NX>, Const<NU>>,
     fixed_speed_summary: GaitSummary,
     report: CycleReport,
     summary: GaitSummary,
     seconds: f64,
-    value: ValueModel<NX, NU>,
+    value: ValueModel<Const<NX>, Const<NU>>,
     backward: FitReport,
     least_squares: FitReport,
     backward_seconds: f64,
@@ -417,7 +418,7 @@ fn parse_controller(name: &str) -> PyResult<Controller> {
 #[pyclass(module = "ihmpc._ihmpc")]
 pub struct Planner {
     offline: Py<Offline>,
-    inner: Ihmpc<hop::Hopper, HopperCost, NX, NU>,
+    inner: Ihmpc<hop::Hopper, HopperCost, Const<NX>, Const<NU>>,
     controller: Controller,
     horizon: usize,
     restart_every_step: bool,
