@@ -1,11 +1,11 @@
 //! The paper's hopper pipeline: the offline stage (limit cycle §III-B, value models §VI), the
 //! IHMPC planner (§V) and the closed loop.
 
-use ihmpc::model::Const;
 use crate::convert::{OrPyErr, array1, counts, floats, rows, stack, to_json, to_python, value_error, vector};
 use crate::systems::{Hopper, control, state};
 use ihmpc::controller::Ihmpc;
 use ihmpc::cycle::{CycleReport, LimitCycle, Ring};
+use ihmpc::model::Const;
 use ihmpc::model::RunningCost;
 use ihmpc::value::{FitReport, ValueModel};
 use ihmpc_paper::experiments::hopper::{GaitStage, GaitSummary, ValueStage};
