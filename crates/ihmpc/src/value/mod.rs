@@ -277,7 +277,7 @@ where
         self.delta_into(i, x, dx);
         self.gains[i].mul_to(dx, out);
         for (o, c) in out.iter_mut().zip(self.controls[i].iter()) {
-            *o = c + *o;
+            *o += c;
         }
     }
 }
@@ -472,6 +472,7 @@ where
     }
 
     /// Mismatch `Psi(i)` for every point, as packed vectors, and the gains.
+    #[allow(clippy::type_complexity)]
     fn mismatch(
         &self,
         vx: &[VectorOf<X>],
