@@ -6,6 +6,7 @@
 //! the library's message, which names the offending argument or setting.
 
 mod convert;
+mod custom;
 mod pipeline;
 mod systems;
 
@@ -24,6 +25,9 @@ mod ihmpc_module {
 
     #[pymodule_export]
     use crate::pipeline::{Offline, Planner, closed_loop, offline};
+
+    #[pymodule_export]
+    use crate::custom::{Model, ddp};
 
     #[pymodule_init]
     fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {

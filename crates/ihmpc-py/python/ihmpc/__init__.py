@@ -10,6 +10,9 @@ Predictive Control for Periodic Tasks with Contacts*, RSS 2011):
 - :class:`Planner`: IHMPC (§V) or plain MPC (§IV) with the planner contract ``plan(x)`` /
   ``action(x)``;
 - :func:`closed_loop`: the library's closed loop of a planner driving a plant;
+- :class:`Model` and :func:`ddp`: a model written in Python (sizes given at run time, the
+  dynamics and costs as callables, derivatives by central differences) and the library's DDP
+  (appendix, eqs. 9-14) on it;
 - the gymnasium environment ``ihmpc/Hopper-v0`` (:mod:`ihmpc.gym`), registered on import when
   gymnasium is installed.
 
@@ -20,22 +23,26 @@ message, which names the offending argument.
 from ._ihmpc import (
     DIVERGED_SPEED,
     Hopper,
+    Model,
     Offline,
     Planner,
     Point2d,
     __version__,
     closed_loop,
+    ddp,
     offline,
 )
 
 __all__ = [
     "DIVERGED_SPEED",
     "Hopper",
+    "Model",
     "Offline",
     "Planner",
     "Point2d",
     "__version__",
     "closed_loop",
+    "ddp",
     "offline",
 ]
 

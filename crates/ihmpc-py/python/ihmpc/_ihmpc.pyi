@@ -1,7 +1,7 @@
 """Type stubs of the compiled module ``ihmpc._ihmpc`` (see the docstrings there)."""
 
 from os import PathLike
-from typing import Any, ClassVar, Literal, Sequence
+from typing import Any, Callable, ClassVar, Literal, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -135,3 +135,34 @@ def closed_loop(
     *,
     pushes: Sequence[tuple[int, float, float]] | None = None,
 ) -> dict[str, Any]: ...
+
+class Model:
+    """A model written in Python (eq. 1-2): ``step(x, u) -> x'``, ``cost(x, u) -> float`` and
+    optionally ``terminal(x) -> float``, for ``nx`` states and ``nu`` controls; derivatives by
+    central differences."""
+
+    def __init__(
+        self,
+        nx: int,
+        nu: int,
+        step: Callable[[F64, F64], ArrayLike],
+        cost: Callable[[F64, F64], float],
+        terminal: Callable[[F64], float] | None = None,
+    ) -> None: ...
+    @property
+    def nx(self) -> int: ...
+    @property
+    def nu(self) -> int: ...
+
+def ddp(
+    model: Model,
+    x0: ArrayLike,
+    controls: ArrayLike,
+    *,
+    max_iterations: int = 100,
+    second_order: bool = False,
+    tolerance: float = 1e-10,
+) -> dict[str, Any]:
+    """DDP (appendix, eqs. 9-14) on a :class:`Model` from ``x0``, warm-started from
+    ``controls`` of shape ``(T, nu)``: ``states``, ``controls``, ``gains``, ``cost``,
+    ``initial_cost``, ``iterations``, ``stop``."""
