@@ -90,44 +90,22 @@ fn runtime_sized_lqr_equals_riccati_and_the_fixed_size_bits() {
 #[test]
 fn runtime_sized_workspace_refuses_wrong_sizes_with_the_field_named() {
     let sys = RuntimeSized::<_, 4, 2>::new(Lqr::<4, 2>::random_stable(2));
+    let error = |ddp: &mut Ddp<Dyn, Dyn>, x0: usize, warm: WarmStart<'_, Dyn, Dyn>| {
+        ddp.solve(&sys, &sys, &NoTerminalCost, &VectorOf::<Dyn>::zeros(x0), warm)
+            .unwrap_err()
+            .to_string()
+    };
     let mut ddp = Ddp::with_dims(Dyn(4), Dyn(2), 10, DdpOptions::default()).unwrap();
-    let err = ddp
-        .solve(
-            &sys,
-            &sys,
-            &NoTerminalCost,
-            &VectorOf::<Dyn>::zeros(3),
-            WarmStart::Current,
-        )
-        .unwrap_err()
-        .to_string();
+    let err = error(&mut ddp, 3, WarmStart::Current);
     assert!(
         err.contains("initial state x0") && err.contains("expected 4, got 3"),
         "{err}"
     );
     let bad = vec![VectorOf::<Dyn>::zeros(1); 10];
-    let err = ddp
-        .solve(
-            &sys,
-            &sys,
-            &NoTerminalCost,
-            &VectorOf::<Dyn>::zeros(4),
-            WarmStart::Controls(&bad),
-        )
-        .unwrap_err()
-        .to_string();
+    let err = error(&mut ddp, 4, WarmStart::Controls(&bad));
     assert!(err.contains("warm start controls"), "{err}");
     let mut small = Ddp::with_dims(Dyn(3), Dyn(2), 10, DdpOptions::default()).unwrap();
-    let err = small
-        .solve(
-            &sys,
-            &sys,
-            &NoTerminalCost,
-            &VectorOf::<Dyn>::zeros(3),
-            WarmStart::Current,
-        )
-        .unwrap_err()
-        .to_string();
+    let err = error(&mut small, 3, WarmStart::Current);
     assert!(err.contains("dynamics") && err.contains("4 states"), "{err}");
     assert!(Ddp::<Dyn, Dyn>::with_dims(Dyn(0), Dyn(2), 10, DdpOptions::default()).is_err());
     let limits = ControlLimits::new(VectorOf::<Dyn>::zeros(3), VectorOf::<Dyn>::zeros(3)).unwrap();

@@ -143,6 +143,16 @@ impl<U: Dim> DdpOptions<U>
 where
     DefaultAllocator: Allocator<U>,
 {
+    /// [`DdpOptions::validate`], and the limits (if any) sized for `nu` controls.
+    pub fn validate_for(&self, nu: usize) -> Result<()> {
+        self.validate()?;
+        if let Some(l) = &self.limits {
+            check_len("control_limits lower", &l.lower, nu)?;
+            check_len("control_limits upper", &l.upper, nu)?;
+        }
+        Ok(())
+    }
+
     /// Check every setting; the error names the field.
     pub fn validate(&self) -> Result<()> {
         let positive = |name: &str, v: f64| {
@@ -692,11 +702,7 @@ where
                 ));
             }
         }
-        options.validate()?;
-        if let Some(l) = &options.limits {
-            check_len("control_limits lower", &l.lower, nu.value())?;
-            check_len("control_limits upper", &l.upper, nu.value())?;
-        }
+        options.validate_for(nu.value())?;
         let mu = options.mu_init;
         let (x, u) = (nx, nu);
         Ok(Ddp {
@@ -748,11 +754,7 @@ where
 
     /// Replace the settings (the regularisation state is kept).
     pub fn set_options(&mut self, options: DdpOptions<U>) -> Result<()> {
-        options.validate()?;
-        if let Some(l) = &options.limits {
-            check_len("control_limits lower", &l.lower, self.dims.1.value())?;
-            check_len("control_limits upper", &l.upper, self.dims.1.value())?;
-        }
+        options.validate_for(self.dims.1.value())?;
         self.options = options;
         Ok(())
     }
