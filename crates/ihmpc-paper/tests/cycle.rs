@@ -87,7 +87,7 @@ fn ring_problem_closes_and_matches_an_independent_optimum() {
     let p = ring_problem();
     let n = 150;
     let init = Ring::periodic(ellipse(n, 1.3, 0.9));
-    let opts = CycleOptions::<2, 1>::default();
+    let opts = CycleOptions::<Const<2>, Const<1>>::default();
     let (cyc, rep) = cycle::optimize(&p, &p, &init, &opts).unwrap();
     assert_eq!(cyc.len(), n);
     // Closure: the penalty minimiser has 2 lambda psi ~ -(cost gradient), so |psi| = O(|l_x| /
@@ -159,7 +159,7 @@ fn damped_rotation_finds_the_analytic_circle() {
             Vector::<2>::new(0.1 + 1.2 * t.cos(), 0.8 * t.sin())
         })
         .collect();
-    let opts = CycleOptions::<2, 2>::default();
+    let opts = CycleOptions::<Const<2>, Const<2>>::default();
     let (cyc, rep) = cycle::optimize(&p, &p, &Ring::periodic(states), &opts).unwrap();
     assert!(
         rep.stages.iter().all(|s| s.stop != StopReason::MaxIterations),
@@ -184,9 +184,9 @@ fn damped_rotation_finds_the_analytic_circle() {
 fn gradient_error<D, C>(
     d: &D,
     c: &C,
-    ring: &Ring<2>,
+    ring: &Ring<Const<2>>,
     lambda: f64,
-    opts: &CycleOptions<2, 1>,
+    opts: &CycleOptions<Const<2>, Const<1>>,
     free: &[usize],
 ) -> (f64, f64)
 where
@@ -194,7 +194,7 @@ where
     C: RunningCost<Const<2>, Const<1>>,
 {
     let ev = penalty_objective(d, c, ring, lambda, opts).unwrap();
-    let f = |r: &Ring<2>| penalty_objective(d, c, r, lambda, opts).unwrap().objective;
+    let f = |r: &Ring<Const<2>>| penalty_objective(d, c, r, lambda, opts).unwrap().objective;
     let scale = ev.gradient.iter().map(|g| g.amax()).fold(0.0, f64::max);
     assert!(scale > 1e-3, "a degenerate test point");
     let hstep = 1e-6;
@@ -220,8 +220,14 @@ where
     (worst, scale)
 }
 
-fn assert_gradient<D, C>(d: &D, c: &C, ring: &Ring<2>, lambda: f64, opts: &CycleOptions<2, 1>, free: &[usize])
-where
+fn assert_gradient<D, C>(
+    d: &D,
+    c: &C,
+    ring: &Ring<Const<2>>,
+    lambda: f64,
+    opts: &CycleOptions<Const<2>, Const<1>>,
+    free: &[usize],
+) where
     D: Dynamics<Const<2>, Const<1>>,
     C: RunningCost<Const<2>, Const<1>>,
 {
@@ -250,7 +256,7 @@ fn penalty_gradient_matches_central_differences() {
         r: 1.0,
     };
     let opts = CycleOptions {
-        inverse_dynamics: tight,
+        inverse_dynamics: tight.clone(),
         ..CycleOptions::default()
     };
     let ring = Ring::periodic(jitter(ellipse(12, 1.1, 0.8)));
@@ -259,7 +265,7 @@ fn penalty_gradient_matches_central_differences() {
     let weighted = CycleOptions {
         inverse_dynamics: InverseDynamicsOptions {
             weights: Vector::<2>::new(10.0, 1.0),
-            ..tight
+            ..tight.clone()
         },
         ..CycleOptions::default()
     };
@@ -347,7 +353,7 @@ fn translation_closure_moves_at_the_optimal_speed() {
         .map(|i| Vector::<2>::new(0.01 * i as f64, 0.5 + 0.1 * (i as f64).sin()))
         .collect();
     // Free shift: constant speed v* minimises the (convex) cost, so shift = v* N h.
-    let opts = CycleOptions::<2, 1> {
+    let opts = CycleOptions::<Const<2>, Const<1>> {
         closure: Closure::Free(vec![0]),
         ..Default::default()
     };
@@ -372,7 +378,7 @@ fn translation_closure_moves_at_the_optimal_speed() {
     assert!((cyc.successor(n - 1) - (cyc.states[0] + cyc.shift)).norm() == 0.0);
 
     // Fixed shift of 0.8 per 40 steps of 20 ms: exactly 1 m/s, control b * 1.
-    let fixed = CycleOptions::<2, 1> {
+    let fixed = CycleOptions::<Const<2>, Const<1>> {
         closure: Closure::Fixed,
         ..Default::default()
     };
@@ -394,7 +400,7 @@ fn inverse_dynamics_recovers_the_control() {
         b: 0.3,
         k: 2.0,
     };
-    let opts = InverseDynamicsOptions::<2, 1>::default();
+    let opts = InverseDynamicsOptions::<Const<2>, Const<1>>::default();
     for _ in 0..100 {
         let x = Vector::<2>::new(rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
         let u = Vector::<1>::new(rng.random_range(-2.0..2.0));
@@ -417,7 +423,7 @@ fn inverse_dynamics_recovers_the_control() {
             )
         }
     }
-    let opts = InverseDynamicsOptions::<3, 2>::default();
+    let opts = InverseDynamicsOptions::<Const<3>, Const<2>>::default();
     for _ in 0..100 {
         let x = Vector::<3>::from_fn(|_, _| rng.random_range(-1.0..1.0));
         let u = Vector::<2>::from_fn(|_, _| rng.random_range(-1.0..1.0));
@@ -427,7 +433,7 @@ fn inverse_dynamics_recovers_the_control() {
     }
     // Box limits: a target outside the box ends on the violated bound (the residual is
     // monotone in u here); one inside is recovered exactly.
-    let bounded = InverseDynamicsOptions::<2, 1> {
+    let bounded = InverseDynamicsOptions::<Const<2>, Const<1>> {
         bounds: Some((Vector::<1>::new(-0.5), Vector::<1>::new(0.5))),
         ..Default::default()
     };
@@ -473,7 +479,7 @@ fn non_finite_model_is_reported_not_propagated() {
         r: 1.0,
     };
     let init = Ring::periodic(ellipse(60, 0.5, 0.5));
-    let opts = CycleOptions::<2, 1>::default();
+    let opts = CycleOptions::<Const<2>, Const<1>>::default();
     let (cyc, rep) = cycle::optimize(&Cliff(p), &p, &init, &opts).unwrap();
     assert!(rep.stages.iter().map(|s| s.non_finite_trials).sum::<usize>() > 0);
     cyc.validate().unwrap();
@@ -520,7 +526,7 @@ fn non_finite_model_is_reported_not_propagated() {
     assert_eq!(cyc.average_cost, rep.stages[0].average_cost);
 
     // Invalid input is named.
-    let bad = CycleOptions::<2, 1> {
+    let bad = CycleOptions::<Const<2>, Const<1>> {
         lambdas: vec![1.0, -2.0],
         ..Default::default()
     };
@@ -538,7 +544,7 @@ fn continuation_hook_changes_the_model_between_stages() {
     // model, whatever the path.
     let mut w = Walker { h: 0.02, b: 0.0 };
     let states: Vec<Vector<2>> = (0..20).map(|i| Vector::<2>::new(0.02 * i as f64, 1.0)).collect();
-    let opts = CycleOptions::<2, 1> {
+    let opts = CycleOptions::<Const<2>, Const<1>> {
         closure: Closure::Free(vec![0]),
         ..Default::default()
     };
@@ -657,7 +663,7 @@ fn control_limits_and_budgets() {
     let umax = 0.6 * free.controls.iter().map(|u| u.amax()).fold(0.0, f64::max);
     // Box limits below the unconstrained peak control: the ring reshapes so that its
     // inverse dynamics fits within them, at a higher cost.
-    let opts = CycleOptions::<2, 2> {
+    let opts = CycleOptions::<Const<2>, Const<2>> {
         inverse_dynamics: InverseDynamicsOptions {
             bounds: Some((Vector::<2>::repeat(-umax), Vector::<2>::repeat(umax))),
             ..Default::default()
@@ -686,7 +692,7 @@ fn control_limits_and_budgets() {
     };
     let init = Ring::periodic(ellipse(60, 1.1, 0.8));
     // Budgets stop the optimisation with a finite cycle and say why.
-    let one = CycleOptions::<2, 1> {
+    let one = CycleOptions::<Const<2>, Const<1>> {
         max_iterations: 1,
         lambdas: vec![1.0],
         ..Default::default()
@@ -694,7 +700,7 @@ fn control_limits_and_budgets() {
     let (cyc, rep) = cycle::optimize(&p, &p, &init, &one).unwrap();
     assert_eq!(rep.stages[0].stop, StopReason::MaxIterations);
     cyc.validate().unwrap();
-    let quick = CycleOptions::<2, 1> {
+    let quick = CycleOptions::<Const<2>, Const<1>> {
         max_seconds: Some(1e-9),
         ..Default::default()
     };

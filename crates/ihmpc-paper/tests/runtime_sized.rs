@@ -174,3 +174,67 @@ fn runtime_sized_hopper_mpc_gives_the_fixed_size_bits() {
         runtime.shift(&ud);
     }
 }
+
+/// The limit-cycle optimiser of §III-B through `Dyn` sizes: the 2D problem's cycle and its
+/// value models agree with the fixed-size path's to rounding (the block factorisation of
+/// runtime-sized blocks multiplies in another order), and the sizes are checked.
+#[test]
+fn runtime_sized_cycle_and_value_fit_match_the_fixed_size_path() {
+    use ihmpc::cycle::{self, CycleOptions, Ring};
+    use ihmpc::value::{self, ValueFitOptions};
+    use ihmpc_paper::experiments::point2d::Point2dConfig;
+    let config = Point2dConfig::default();
+    let p = &config.problem;
+    let n = config.period_steps;
+    let circle: Vec<Vector<2>> = (0..n)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / n as f64;
+            Vector::<2>::new(a.cos(), -a.sin())
+        })
+        .collect();
+    let (fixed, _) =
+        cycle::optimize(p, p, &Ring::periodic(circle.clone()), &CycleOptions::default()).unwrap();
+    let rp = RuntimeSized::<_, 2, 1>::new(*p);
+    let ring = Ring::periodic(circle.iter().map(dynamic).collect());
+    let (runtime, report) = cycle::optimize(&rp, &rp, &ring, &CycleOptions::new(Dyn(2))).unwrap();
+    assert!(report.stop != cycle::StopReason::NonFinite);
+    assert_eq!(runtime.len(), fixed.len());
+    let gap = fixed
+        .states
+        .iter()
+        .zip(&runtime.states)
+        .map(|(a, b)| (dynamic(a) - b).amax())
+        .fold(0.0, f64::max);
+    assert!(gap < 1e-9, "cycle states differ by {gap:e}");
+    assert!((fixed.average_cost - runtime.average_cost).abs() < 1e-9 * fixed.average_cost.abs().max(1.0));
+    assert!(runtime.max_dynamics_residual < 1e-6);
+    // The value fit on the runtime-sized cycle (with the cost convexified, as the 2D
+    // experiment starts it: its ring cost is not convex inside the ring).
+    let fit = ValueFitOptions {
+        convexify_cost: true,
+        ..ValueFitOptions::default()
+    };
+    let (vf, _) = value::backward_integration(p, p, &fixed, &fit).unwrap();
+    let (vr, _) = value::backward_integration(&rp, &rp, &runtime, &fit).unwrap();
+    let vgap = vf
+        .vxx
+        .iter()
+        .zip(&vr.vxx)
+        .map(|(a, b)| (a - b).iter().fold(0.0f64, |m, v| m.max(v.abs())))
+        .fold(0.0, f64::max);
+    let vscale = vf.vxx.iter().map(|h| h.amax()).fold(1.0, f64::max);
+    assert!(
+        vgap < 1e-6 * vscale,
+        "value Hessians differ by {vgap:e} (scale {vscale:e})"
+    );
+    // A ring of the wrong state size, and options of the wrong size, are refused by name.
+    let short = Ring::periodic(vec![VectorOf::<Dyn>::zeros(3); n]);
+    let e = cycle::optimize(&rp, &rp, &short, &CycleOptions::new(Dyn(2)))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("init.shift"), "{e}");
+    let e = cycle::optimize(&rp, &rp, &ring, &CycleOptions::new(Dyn(3)))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("inverse_dynamics.weights"), "{e}");
+}

@@ -357,7 +357,7 @@ fn leg_for_offset(hopper: &Hopper, target: [f64; 2], start: [f64; 2]) -> Result<
 /// puts the centre of mass at its place relative to the foot. Velocities are the backward
 /// differences of the positions, so the position rows of the semi-implicit Euler step hold
 /// exactly.
-pub fn initial_ring(hopper: &Hopper, config: &GaitConfig) -> Result<Ring<NX>> {
+pub fn initial_ring(hopper: &Hopper, config: &GaitConfig) -> Result<Ring<Const<NX>>> {
     config.validate()?;
     let n = config.steps;
     let h = config.hopper.time_step;
@@ -529,7 +529,7 @@ pub struct GaitStage {
     /// residual), or the rounds ran out.
     pub speed_calibrated: Option<bool>,
     /// The initial ring.
-    pub initial: Ring<NX>,
+    pub initial: Ring<Const<NX>>,
     /// The limit cycle (after the release of the shift, if any).
     pub cycle: LimitCycle<Const<NX>, Const<NU>>,
     /// The cycle at the end of the fixed-shift continuation (mean speed [`GaitConfig::speed`]).
@@ -565,7 +565,7 @@ impl GaitStage {
 }
 
 /// The cycle optimiser's settings for `config`.
-pub fn cycle_options(config: &GaitConfig) -> CycleOptions<NX, NU> {
+pub fn cycle_options(config: &GaitConfig) -> CycleOptions<Const<NX>, Const<NU>> {
     CycleOptions {
         closure: Closure::Fixed,
         inverse_dynamics: InverseDynamicsOptions {

@@ -10,7 +10,7 @@
 //! `O(m)` blocks and the factorisation costs `O(m NX^3)`: a block-bidiagonal chain factor plus
 //! dense border rows, all fixed-size and allocation-free after construction.
 
-use crate::model::{Matrix, Vector};
+use crate::model::{Allocator, DefaultAllocator, Dim, MatrixOf, VectorOf};
 
 /// A symmetric matrix with the structure
 ///
@@ -23,24 +23,32 @@ use crate::model::{Matrix, Vector};
 /// [ B10  B11  ...      B1m-1  G10   G11   ]
 /// ```
 ///
-/// (lower blocks stored), with one or two border blocks, and its Cholesky factor.
+/// (lower blocks stored), with one or two border blocks, and its Cholesky factor. Blocks are
+/// `N x N` for a dimension `N` (`Const<n>`: stack blocks, no allocation after construction;
+/// `Dyn`: heap blocks, temporaries allocated per factorisation).
 #[derive(Clone, Debug)]
-pub(crate) struct CyclicBlockCholesky<const N: usize> {
+pub(crate) struct CyclicBlockCholesky<N: Dim>
+where
+    DefaultAllocator: Allocator<N, N> + Allocator<N>,
+{
     m: usize,
     nb: usize,
+    n: N,
     /// Chain diagonal blocks `A(c_j, c_j)`.
-    pub d: Vec<Matrix<N, N>>,
+    pub d: Vec<MatrixOf<N, N>>,
     /// Chain sub-diagonal blocks `A(c_{j+1}, c_j)` (the last entry is unused).
-    pub e: Vec<Matrix<N, N>>,
+    pub e: Vec<MatrixOf<N, N>>,
     /// Border-chain blocks `A(b_k, c_j)`.
-    pub b: [Vec<Matrix<N, N>>; 2],
+    pub b: [Vec<MatrixOf<N, N>>; 2],
     /// Border-border blocks `A(b_k, b_l)`, `k >= l`.
-    pub g: [[Matrix<N, N>; 2]; 2],
+    pub g: [[MatrixOf<N, N>; 2]; 2],
     // Factor.
-    l: Vec<Matrix<N, N>>,
-    ls: Vec<Matrix<N, N>>,
-    w: [Vec<Matrix<N, N>>; 2],
-    lg: [[Matrix<N, N>; 2]; 2],
+    l: Vec<MatrixOf<N, N>>,
+    ls: Vec<MatrixOf<N, N>>,
+    w: [Vec<MatrixOf<N, N>>; 2],
+    lg: [[MatrixOf<N, N>; 2]; 2],
+    // Scratch of the factorisation: the border's Schur complement.
+    gw: [[MatrixOf<N, N>; 2]; 2],
 }
 
 /// Where a block variable sits in the ordering.
@@ -50,22 +58,29 @@ pub(crate) enum Slot {
     Border(usize),
 }
 
-impl<const N: usize> CyclicBlockCholesky<N> {
-    /// A zero matrix with a chain of `m >= 1` blocks and `nb` (1 or 2) border blocks.
-    pub fn new(m: usize, nb: usize) -> Self {
+impl<N: Dim> CyclicBlockCholesky<N>
+where
+    DefaultAllocator: Allocator<N, N> + Allocator<N>,
+{
+    /// A zero matrix of `n x n` blocks with a chain of `m >= 1` blocks and `nb` (1 or 2)
+    /// border blocks.
+    pub fn new(n: N, m: usize, nb: usize) -> Self {
         assert!(m >= 1 && (1..=2).contains(&nb));
-        let z = Matrix::<N, N>::zeros();
+        let z = MatrixOf::<N, N>::zeros_generic(n, n);
+        let pair = || [[z.clone(), z.clone()], [z.clone(), z.clone()]];
         CyclicBlockCholesky {
             m,
             nb,
-            d: vec![z; m],
-            e: vec![z; m],
-            b: [vec![z; m], vec![z; m]],
-            g: [[z; 2]; 2],
-            l: vec![z; m],
-            ls: vec![z; m],
-            w: [vec![z; m], vec![z; m]],
-            lg: [[z; 2]; 2],
+            n,
+            d: vec![z.clone(); m],
+            e: vec![z.clone(); m],
+            b: [vec![z.clone(); m], vec![z.clone(); m]],
+            g: pair(),
+            l: vec![z.clone(); m],
+            ls: vec![z.clone(); m],
+            w: [vec![z.clone(); m], vec![z.clone(); m]],
+            lg: pair(),
+            gw: pair(),
         }
     }
 
@@ -85,18 +100,17 @@ impl<const N: usize> CyclicBlockCholesky<N> {
 
     /// Zero every input block.
     pub fn clear(&mut self) {
-        let z = Matrix::<N, N>::zeros();
-        self.d.iter_mut().for_each(|v| *v = z);
-        self.e.iter_mut().for_each(|v| *v = z);
+        self.d.iter_mut().for_each(|v| v.fill(0.0));
+        self.e.iter_mut().for_each(|v| v.fill(0.0));
         for k in 0..2 {
-            self.b[k].iter_mut().for_each(|v| *v = z);
+            self.b[k].iter_mut().for_each(|v| v.fill(0.0));
         }
-        self.g = [[z; 2]; 2];
+        self.g.iter_mut().flatten().for_each(|v| v.fill(0.0));
     }
 
     /// Add `a` to the block `A(p, q)` (and implicitly its transpose to `A(q, p)`).
     /// Panics if the pair is outside the sparsity pattern (a programming error).
-    pub fn add(&mut self, p: Slot, q: Slot, a: &Matrix<N, N>) {
+    pub fn add(&mut self, p: Slot, q: Slot, a: &MatrixOf<N, N>) {
         let (ip, iq) = (self.index(p), self.index(q));
         if ip < iq {
             return self.add(q, p, &a.transpose());
@@ -118,22 +132,22 @@ impl<const N: usize> CyclicBlockCholesky<N> {
     }
 
     /// `v^T A v` for a block vector `v` of length [`Self::blocks`].
-    pub fn quadratic_form(&self, v: &[Vector<N>]) -> f64 {
+    pub fn quadratic_form(&self, v: &[VectorOf<N>]) -> f64 {
         let m = self.m;
         let mut s = 0.0;
         for j in 0..m {
-            s += v[j].dot(&(self.d[j] * v[j]));
+            s += v[j].dot(&(&self.d[j] * &v[j]));
             if j + 1 < m {
-                s += 2.0 * v[j + 1].dot(&(self.e[j] * v[j]));
+                s += 2.0 * v[j + 1].dot(&(&self.e[j] * &v[j]));
             }
             for k in 0..self.nb {
-                s += 2.0 * v[m + k].dot(&(self.b[k][j] * v[j]));
+                s += 2.0 * v[m + k].dot(&(&self.b[k][j] * &v[j]));
             }
         }
         for k in 0..self.nb {
-            s += v[m + k].dot(&(self.g[k][k] * v[m + k]));
+            s += v[m + k].dot(&(&self.g[k][k] * &v[m + k]));
             for l in 0..k {
-                s += 2.0 * v[m + k].dot(&(self.g[k][l] * v[m + l]));
+                s += 2.0 * v[m + k].dot(&(&self.g[k][l] * &v[m + l]));
             }
         }
         s
@@ -144,21 +158,24 @@ impl<const N: usize> CyclicBlockCholesky<N> {
     pub fn factor(&mut self, mu: f64) -> bool {
         let m = self.m;
         let nb = self.nb;
-        let eye = Matrix::<N, N>::identity() * mu;
+        let eye = MatrixOf::<N, N>::identity_generic(self.n, self.n) * mu;
         for k in 0..nb {
-            self.w[k].copy_from_slice(&self.b[k]);
+            self.w[k].clone_from_slice(&self.b[k]);
         }
-        let mut gw = self.g;
+        for k in 0..2 {
+            for l2 in 0..2 {
+                self.gw[k][l2].copy_from(&self.g[k][l2]);
+            }
+        }
         for k in 0..nb {
-            gw[k][k] += eye;
+            self.gw[k][k] += &eye;
         }
-        let mut dj = self.d[0] + eye;
+        let mut dj = &self.d[0] + &eye;
         for j in 0..m {
             let Some(ch) = dj.cholesky() else {
                 return false;
             };
             let l = ch.l();
-            self.l[j] = l;
             // X L^-T = (L^-1 X^T)^T.
             if j + 1 < m {
                 let mut t = self.e[j].transpose();
@@ -166,7 +183,9 @@ impl<const N: usize> CyclicBlockCholesky<N> {
                     return false;
                 }
                 self.ls[j] = t.transpose();
-                dj = self.d[j + 1] + eye - self.ls[j] * self.ls[j].transpose();
+                dj = &self.d[j + 1] + &eye - &self.ls[j] * self.ls[j].transpose();
+            } else {
+                dj = eye.clone();
             }
             for k in 0..nb {
                 let mut t = self.w[k][j].transpose();
@@ -175,28 +194,29 @@ impl<const N: usize> CyclicBlockCholesky<N> {
                 }
                 self.w[k][j] = t.transpose();
                 if j + 1 < m {
-                    let upd = self.w[k][j] * self.ls[j].transpose();
+                    let upd = &self.w[k][j] * self.ls[j].transpose();
                     self.w[k][j + 1] -= upd;
                 }
             }
             for k in 0..nb {
                 for l2 in 0..=k {
-                    let upd = self.w[k][j] * self.w[l2][j].transpose();
-                    gw[k][l2] -= upd;
+                    let upd = &self.w[k][j] * self.w[l2][j].transpose();
+                    self.gw[k][l2] -= upd;
                 }
             }
+            self.l[j] = l;
         }
-        let Some(c0) = gw[0][0].cholesky() else {
+        let Some(c0) = self.gw[0][0].clone().cholesky() else {
             return false;
         };
         self.lg[0][0] = c0.l();
         if nb == 2 {
-            let mut t = gw[1][0].transpose();
+            let mut t = self.gw[1][0].transpose();
             if !self.lg[0][0].solve_lower_triangular_mut(&mut t) {
                 return false;
             }
             self.lg[1][0] = t.transpose();
-            let s = gw[1][1] - self.lg[1][0] * self.lg[1][0].transpose();
+            let s = &self.gw[1][1] - &self.lg[1][0] * self.lg[1][0].transpose();
             let Some(c1) = s.cholesky() else {
                 return false;
             };
@@ -210,24 +230,24 @@ impl<const N: usize> CyclicBlockCholesky<N> {
 
     /// Solve `(A + mu I) z = r` in place with the factor from the last successful
     /// [`Self::factor`].
-    pub fn solve(&self, r: &mut [Vector<N>]) {
+    pub fn solve(&self, r: &mut [VectorOf<N>]) {
         let m = self.m;
         let nb = self.nb;
         // Forward: L y = r.
         for j in 0..m {
             if j > 0 {
-                let t = self.ls[j - 1] * r[j - 1];
+                let t = &self.ls[j - 1] * &r[j - 1];
                 r[j] -= t;
             }
             self.l[j].solve_lower_triangular_mut(&mut r[j]);
             for k in 0..nb {
-                let t = self.w[k][j] * r[j];
+                let t = &self.w[k][j] * &r[j];
                 r[m + k] -= t;
             }
         }
         self.lg[0][0].solve_lower_triangular_mut(&mut r[m]);
         if nb == 2 {
-            let t = self.lg[1][0] * r[m];
+            let t = &self.lg[1][0] * &r[m];
             r[m + 1] -= t;
             self.lg[1][1].solve_lower_triangular_mut(&mut r[m + 1]);
             // Backward: L^T z = y.
@@ -237,7 +257,7 @@ impl<const N: usize> CyclicBlockCholesky<N> {
         }
         self.lg[0][0].tr_solve_lower_triangular_mut(&mut r[m]);
         for j in (0..m).rev() {
-            let mut t = r[j];
+            let mut t = r[j].clone();
             for k in 0..nb {
                 t -= self.w[k][j].tr_mul(&r[m + k]);
             }
@@ -253,18 +273,23 @@ impl<const N: usize> CyclicBlockCholesky<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{Const, Dyn};
     use nalgebra::DMatrix;
     use rand::{RngExt, SeedableRng, rngs::StdRng};
 
-    fn dense<const N: usize>(a: &CyclicBlockCholesky<N>) -> DMatrix<f64> {
+    fn dense<N: Dim>(a: &CyclicBlockCholesky<N>) -> DMatrix<f64>
+    where
+        DefaultAllocator: Allocator<N, N> + Allocator<N>,
+    {
+        let nn = a.n.value();
         let nbk = a.blocks();
-        let mut out = DMatrix::<f64>::zeros(nbk * N, nbk * N);
-        let mut put = |p: usize, q: usize, blk: &Matrix<N, N>| {
-            for r in 0..N {
-                for c in 0..N {
-                    out[(p * N + r, q * N + c)] += blk[(r, c)];
+        let mut out = DMatrix::<f64>::zeros(nbk * nn, nbk * nn);
+        let mut put = |p: usize, q: usize, blk: &MatrixOf<N, N>| {
+            for r in 0..nn {
+                for c in 0..nn {
+                    out[(p * nn + r, q * nn + c)] += blk[(r, c)];
                     if p != q {
-                        out[(q * N + c, p * N + r)] += blk[(r, c)];
+                        out[(q * nn + c, p * nn + r)] += blk[(r, c)];
                     }
                 }
             }
@@ -290,8 +315,11 @@ mod tests {
 
     /// Random SPD matrix with the cyclic pattern: a sum of random Gram terms, each coupling
     /// two consecutive ring states (and the shift at the wrap), as in the solver.
-    fn random_cyclic<const N: usize>(n_ring: usize, shift: bool, rng: &mut StdRng) -> CyclicBlockCholesky<N> {
-        let mut a = CyclicBlockCholesky::<N>::new(n_ring - 1, if shift { 2 } else { 1 });
+    fn random_cyclic<N: Dim>(n: N, n_ring: usize, shift: bool, rng: &mut StdRng) -> CyclicBlockCholesky<N>
+    where
+        DefaultAllocator: Allocator<N, N> + Allocator<N>,
+    {
+        let mut a = CyclicBlockCholesky::<N>::new(n, n_ring - 1, if shift { 2 } else { 1 });
         let slot = |i: usize| {
             if i + 1 < n_ring {
                 Slot::Chain(i)
@@ -299,40 +327,45 @@ mod tests {
                 Slot::Border(0)
             }
         };
+        let eye = MatrixOf::<N, N>::identity_generic(n, n) * 0.1;
         for i in 0..n_ring {
-            let ja = Matrix::<N, N>::from_fn(|_, _| rng.random_range(-1.0..1.0));
-            let jb = Matrix::<N, N>::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let ja = MatrixOf::<N, N>::from_fn_generic(n, n, |_, _| rng.random_range(-1.0..1.0));
+            let jb = MatrixOf::<N, N>::from_fn_generic(n, n, |_, _| rng.random_range(-1.0..1.0));
             let (p, q) = (slot(i), slot((i + 1) % n_ring));
-            a.add(p, p, &(ja.transpose() * ja + Matrix::identity() * 0.1));
-            a.add(q, q, &(jb.transpose() * jb));
-            a.add(q, p, &(jb.transpose() * ja));
+            a.add(p, p, &(ja.transpose() * &ja + &eye));
+            a.add(q, q, &(jb.transpose() * &jb));
+            a.add(q, p, &(jb.transpose() * &ja));
             if shift && i + 1 == n_ring {
                 let s = Slot::Border(1);
-                a.add(s, s, &(jb.transpose() * jb + Matrix::identity() * 0.1));
-                a.add(s, q, &(jb.transpose() * jb));
-                a.add(s, p, &(jb.transpose() * ja));
+                a.add(s, s, &(jb.transpose() * &jb + &eye));
+                a.add(s, q, &(jb.transpose() * &jb));
+                a.add(s, p, &(jb.transpose() * &ja));
             }
         }
         a
     }
 
-    fn check<const N: usize>(n_ring: usize, shift: bool, seed: u64) {
+    fn check<N: Dim>(n: N, n_ring: usize, shift: bool, seed: u64)
+    where
+        DefaultAllocator: Allocator<N, N> + Allocator<N>,
+    {
         let mut rng = StdRng::seed_from_u64(seed);
-        let mut a = random_cyclic::<N>(n_ring, shift, &mut rng);
+        let mut a = random_cyclic(n, n_ring, shift, &mut rng);
         let mu = 0.3;
         let mut full = dense(&a);
         for i in 0..full.nrows() {
             full[(i, i)] += mu;
         }
-        let r: Vec<Vector<N>> = (0..a.blocks())
-            .map(|_| Vector::<N>::from_fn(|_, _| rng.random_range(-1.0..1.0)))
+        let nn = n.value();
+        let r: Vec<VectorOf<N>> = (0..a.blocks())
+            .map(|_| VectorOf::<N>::from_fn_generic(n, Const::<1>, |_, _| rng.random_range(-1.0..1.0)))
             .collect();
-        let rd = DMatrix::from_iterator(a.blocks() * N, 1, r.iter().flat_map(|v| v.iter().copied()));
+        let rd = DMatrix::from_iterator(a.blocks() * nn, 1, r.iter().flat_map(|v| v.iter().copied()));
         let x_ref = full.clone().lu().solve(&rd).unwrap();
         assert!(a.factor(mu));
         let mut x = r.clone();
         a.solve(&mut x);
-        let xd = DMatrix::from_iterator(a.blocks() * N, 1, x.iter().flat_map(|v| v.iter().copied()));
+        let xd = DMatrix::from_iterator(a.blocks() * nn, 1, x.iter().flat_map(|v| v.iter().copied()));
         let err = (&xd - &x_ref).amax() / x_ref.amax();
         assert!(err < 1e-10, "relative error {err}");
         // Quadratic form against the dense matrix (without mu).
@@ -342,17 +375,29 @@ mod tests {
 
     #[test]
     fn solves_like_dense_lu() {
-        check::<1>(3, false, 1);
-        check::<2>(3, true, 2);
-        check::<2>(17, false, 3);
-        check::<3>(25, true, 4);
-        check::<10>(40, true, 5);
+        check(Const::<1>, 3, false, 1);
+        check(Const::<2>, 3, true, 2);
+        check(Const::<2>, 17, false, 3);
+        check(Const::<3>, 25, true, 4);
+        check(Const::<10>, 40, true, 5);
+    }
+
+    #[test]
+    fn runtime_sized_blocks_solve_like_dense_lu() {
+        check(Dyn(1), 3, false, 1);
+        check(Dyn(3), 25, true, 4);
+        check(Dyn(10), 40, true, 5);
+        check(Dyn(23), 7, false, 6);
     }
 
     #[test]
     fn reports_indefinite_matrix() {
-        let mut a = CyclicBlockCholesky::<2>::new(3, 1);
-        a.add(Slot::Chain(1), Slot::Chain(1), &(-Matrix::<2, 2>::identity()));
+        let mut a = CyclicBlockCholesky::new(Const::<2>, 3, 1);
+        a.add(
+            Slot::Chain(1),
+            Slot::Chain(1),
+            &(-MatrixOf::<Const<2>, Const<2>>::identity()),
+        );
         assert!(!a.factor(0.5));
         assert!(a.factor(1.5));
     }

@@ -27,7 +27,7 @@ pub use ring::{Ring, first_return};
 pub use solver::{CycleOptimizer, PenaltyEvaluation, penalty_objective};
 
 use crate::error::{Error, Result};
-use crate::model::{Alloc, Const, DefaultAllocator, Dim, Dynamics, RunningCost, Vector, VectorOf};
+use crate::model::{Alloc, DefaultAllocator, Dim, DimName, Dynamics, RunningCost, VectorOf, zeros};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Duration;
@@ -58,14 +58,18 @@ pub enum ControlDerivative {
     Exact,
 }
 
-/// Settings of [`optimize`].
+/// Settings of [`optimize`], for state dimension `X` and control dimension `U`
+/// ([`Default`] for compile-time sizes, [`CycleOptions::new`] for any).
 #[derive(Clone, Debug, PartialEq)]
-pub struct CycleOptions<const NX: usize, const NU: usize> {
+pub struct CycleOptions<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// How the ring closes.
     pub closure: Closure,
     /// Inverse dynamics: residual weights `W` (also used in the penalty `lambda |W psi|^2`),
     /// control bounds, iteration limit.
-    pub inverse_dynamics: InverseDynamicsOptions<NX, NU>,
+    pub inverse_dynamics: InverseDynamicsOptions<X, U>,
     /// The penalty weights, one optimisation stage each, in order (continuation: increasing).
     pub lambdas: Vec<f64>,
     /// Stop the continuation early once a stage ends with `max_i |psi(i)|` (unweighted) at or
@@ -87,11 +91,26 @@ pub struct CycleOptions<const NX: usize, const NU: usize> {
     pub control_derivative: ControlDerivative,
 }
 
-impl<const NX: usize, const NU: usize> Default for CycleOptions<NX, NU> {
+impl<X: DimName, U: DimName> Default for CycleOptions<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     fn default() -> Self {
+        Self::new(X::name())
+    }
+}
+
+impl<X: Dim, U: Dim> CycleOptions<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    /// The defaults for a state of dimension `x`: an exact closure, unit residual weights,
+    /// penalty weights `1, 10, ..., 1e10`, 200 iterations per stage, Gauss-Newton control
+    /// derivatives (see each field).
+    pub fn new(x: X) -> Self {
         CycleOptions {
             closure: Closure::Exact,
-            inverse_dynamics: InverseDynamicsOptions::default(),
+            inverse_dynamics: InverseDynamicsOptions::new(x),
             lambdas: (0..=10).map(|k| 10f64.powi(k)).collect(),
             residual_tolerance: 1e-9,
             max_iterations: 200,
@@ -102,12 +121,28 @@ impl<const NX: usize, const NU: usize> Default for CycleOptions<NX, NU> {
             control_derivative: ControlDerivative::GaussNewton,
         }
     }
-}
 
-impl<const NX: usize, const NU: usize> CycleOptions<NX, NU> {
-    /// Check every setting, naming the offending field.
+    /// Check every setting, naming the offending field, for the options' own sizes (those of
+    /// the weights and bounds).
     pub fn validate(&self) -> Result<()> {
+        let nu = match &self.inverse_dynamics.bounds {
+            Some((lo, _)) => lo.len(),
+            None => U::try_to_usize().unwrap_or(0),
+        };
+        self.validate_for(self.inverse_dynamics.weights.len(), nu)
+    }
+
+    /// Check every setting for a model of state dimension `nx` and control dimension `nu`,
+    /// naming the offending field.
+    pub fn validate_for(&self, nx: usize, nu: usize) -> Result<()> {
         let id = &self.inverse_dynamics;
+        if id.weights.len() != nx {
+            return Err(Error::Dimension {
+                field: "inverse_dynamics.weights".into(),
+                expected: nx,
+                got: id.weights.len(),
+            });
+        }
         for (j, w) in id.weights.iter().enumerate() {
             if !(w.is_finite() && *w > 0.0) {
                 return Err(Error::invalid(
@@ -117,7 +152,16 @@ impl<const NX: usize, const NU: usize> CycleOptions<NX, NU> {
             }
         }
         if let Some((lo, hi)) = &id.bounds {
-            for j in 0..NU {
+            for (field, v) in [("lo", lo), ("hi", hi)] {
+                if v.len() != nu {
+                    return Err(Error::Dimension {
+                        field: format!("inverse_dynamics.bounds.{field}"),
+                        expected: nu,
+                        got: v.len(),
+                    });
+                }
+            }
+            for j in 0..nu {
                 if lo[j].is_nan() || hi[j].is_nan() || lo[j] > hi[j] {
                     return Err(Error::invalid(
                         format!("inverse_dynamics.bounds[{j}]"),
@@ -166,7 +210,7 @@ impl<const NX: usize, const NU: usize> CycleOptions<NX, NU> {
             ));
         }
         if let Closure::Free(coords) = &self.closure {
-            ring::check_coords::<NX>(coords, "closure")?;
+            ring::check_coords(coords, nx, "closure")?;
         }
         Ok(())
     }
@@ -381,10 +425,13 @@ where
     }
 }
 
-impl<const NX: usize, const NU: usize> LimitCycle<Const<NX>, Const<NU>> {
+impl<X: Dim, U: Dim> LimitCycle<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// The ring of states (for a warm start or a resampling).
-    pub fn ring(&self) -> Ring<NX> {
-        Ring::with_shift(self.states.clone(), self.shift)
+    pub fn ring(&self) -> Ring<X> {
+        Ring::with_shift(self.states.clone(), self.shift.clone())
     }
 
     /// Evaluate a given ring: controls by inverse dynamics (each warm-started from the previous
@@ -392,32 +439,47 @@ impl<const NX: usize, const NU: usize> LimitCycle<Const<NX>, Const<NU>> {
     pub fn evaluate<D, C>(
         dynamics: &D,
         cost: &C,
-        ring: &Ring<NX>,
-        opts: &InverseDynamicsOptions<NX, NU>,
+        ring: &Ring<X>,
+        opts: &InverseDynamicsOptions<X, U>,
     ) -> Result<Self>
     where
-        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
     {
+        let (xd, ud) = dynamics.dims();
+        if ring.shift.len() != xd.value() {
+            return Err(Error::Dimension {
+                field: "ring.shift".into(),
+                expected: xd.value(),
+                got: ring.shift.len(),
+            });
+        }
+        if opts.weights.len() != xd.value() {
+            return Err(Error::Dimension {
+                field: "weights".into(),
+                expected: xd.value(),
+                got: opts.weights.len(),
+            });
+        }
         ring.validate("ring")?;
         let n = ring.len();
         let mut out = LimitCycle {
             states: ring.states.clone(),
             controls: Vec::with_capacity(n),
-            shift: ring.shift,
+            shift: ring.shift.clone(),
             costs: Vec::with_capacity(n),
             residuals: Vec::with_capacity(n),
             average_cost: 0.0,
             max_dynamics_residual: 0.0,
         };
-        let mut u0 = Vector::<NU>::zeros();
+        let mut u0 = zeros(ud);
         for i in 0..n {
-            let x = ring.states[i];
+            let x = &ring.states[i];
             let xn = ring.successor(i);
             // Warm start from the previous point's control.
-            let id = invdyn::solve(dynamics, &x, &xn, &u0, opts);
-            u0 = id.u;
-            let l = cost.cost(&x, &id.u);
+            let id = invdyn::solve(dynamics, x, &xn, &u0, opts);
+            u0.copy_from(&id.u);
+            let l = cost.cost(x, &id.u);
             let psi = id.residual(&xn);
             if !(id.is_finite() && l.is_finite()) {
                 return Err(Error::NonFinite(format!(
@@ -439,15 +501,16 @@ impl<const NX: usize, const NU: usize> LimitCycle<Const<NX>, Const<NU>> {
 /// stage. Errors only on invalid options or an initial ring at which the model or the cost is
 /// not finite; later failures stop the optimisation and are reported, never propagated as
 /// non-finite numbers.
-pub fn optimize<D, C, const NX: usize, const NU: usize>(
+pub fn optimize<D, C, X: Dim, U: Dim>(
     dynamics: &D,
     cost: &C,
-    init: &Ring<NX>,
-    opts: &CycleOptions<NX, NU>,
-) -> Result<(LimitCycle<Const<NX>, Const<NU>>, CycleReport)>
+    init: &Ring<X>,
+    opts: &CycleOptions<X, U>,
+) -> Result<(LimitCycle<X, U>, CycleReport)>
 where
-    D: Dynamics<Const<NX>, Const<NU>>,
-    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    D: Dynamics<X, U>,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     // The model is only read (a shared reference is itself a model); the hook never runs.
     let mut d = dynamics;
@@ -459,18 +522,19 @@ where
 /// parameter, such as a contact smoothing) and returns `false` to stop. The continuation
 /// also stops when a stage reaches [`CycleOptions::residual_tolerance`], possibly before the
 /// hook has taken the model to its final parameter: set that tolerance to 0 to prevent it.
-pub fn optimize_with<D, C, H, const NX: usize, const NU: usize>(
+pub fn optimize_with<D, C, H, X: Dim, U: Dim>(
     dynamics: &mut D,
     cost: &C,
-    init: &Ring<NX>,
-    init_controls: Option<&[Vector<NU>]>,
-    opts: &CycleOptions<NX, NU>,
+    init: &Ring<X>,
+    init_controls: Option<&[VectorOf<U>]>,
+    opts: &CycleOptions<X, U>,
     mut hook: H,
-) -> Result<(LimitCycle<Const<NX>, Const<NU>>, CycleReport)>
+) -> Result<(LimitCycle<X, U>, CycleReport)>
 where
-    D: Dynamics<Const<NX>, Const<NU>>,
-    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    D: Dynamics<X, U>,
+    C: RunningCost<X, U> + ?Sized,
     H: FnMut(&StageReport, &mut D) -> bool,
+    DefaultAllocator: Alloc<X, U>,
 {
     let start = std::time::Instant::now();
     let deadline = opts.max_seconds.map(|t| start + Duration::from_secs_f64(t));
@@ -507,7 +571,14 @@ where
 
 /// One point of a period sweep.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PeriodPoint<const NX: usize, const NU: usize> {
+#[serde(bound(
+    serialize = "VectorOf<X>: Serialize, VectorOf<U>: Serialize",
+    deserialize = "VectorOf<X>: Deserialize<'de>, VectorOf<U>: Deserialize<'de>"
+))]
+pub struct PeriodPoint<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// Number of steps `N`.
     pub steps: usize,
     /// Period `N h`.
@@ -521,24 +592,25 @@ pub struct PeriodPoint<const NX: usize, const NU: usize> {
     /// Why the optimisation stopped.
     pub stop: StopReason,
     /// The cycle.
-    pub cycle: LimitCycle<Const<NX>, Const<NU>>,
+    pub cycle: LimitCycle<X, U>,
 }
 
 /// The best cycle of every period in `steps` (a ring of fixed `N` only finds the best cycle
 /// of period `N h`). Each `N` is warm-started by resampling the previous optimum
 /// ([`Ring::resample_with_shift`]); with [`Closure::Fixed`] the shift is scaled with `N`
 /// (constant mean velocity), with [`Closure::Free`] it stays free.
-pub fn sweep_period<D, C, const NX: usize, const NU: usize>(
+pub fn sweep_period<D, C, X: Dim, U: Dim>(
     dynamics: &D,
     cost: &C,
-    init: &Ring<NX>,
+    init: &Ring<X>,
     steps: &[usize],
     time_step: f64,
-    opts: &CycleOptions<NX, NU>,
-) -> Result<Vec<PeriodPoint<NX, NU>>>
+    opts: &CycleOptions<X, U>,
+) -> Result<Vec<PeriodPoint<X, U>>>
 where
-    D: Dynamics<Const<NX>, Const<NU>>,
-    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    D: Dynamics<X, U>,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     if !(time_step.is_finite() && time_step > 0.0) {
         return Err(Error::invalid(
@@ -552,7 +624,7 @@ where
     init.validate("init")?;
     let n0 = init.len() as f64;
     let mut ring = init.clone();
-    let mut out: Vec<PeriodPoint<NX, NU>> = Vec::with_capacity(steps.len());
+    let mut out: Vec<PeriodPoint<X, U>> = Vec::with_capacity(steps.len());
     for (k, &n) in steps.iter().enumerate() {
         if n < 3 {
             return Err(Error::invalid(
@@ -561,8 +633,8 @@ where
             ));
         }
         let shift = match opts.closure {
-            Closure::Fixed => init.shift * (n as f64 / n0),
-            _ => ring.shift,
+            Closure::Fixed => &init.shift * (n as f64 / n0),
+            _ => ring.shift.clone(),
         };
         let start = ring.resample_with_shift(n, shift)?;
         let (cycle, report) = optimize(dynamics, cost, &start, opts)?;
@@ -581,9 +653,10 @@ where
 }
 
 /// The point of a sweep with the lowest cost per unit time.
-pub fn best_period<const NX: usize, const NU: usize>(
-    sweep: &[PeriodPoint<NX, NU>],
-) -> Option<&PeriodPoint<NX, NU>> {
+pub fn best_period<X: Dim, U: Dim>(sweep: &[PeriodPoint<X, U>]) -> Option<&PeriodPoint<X, U>>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     sweep
         .iter()
         .min_by(|a, b| a.cost_per_time.total_cmp(&b.cost_per_time))

@@ -5,60 +5,81 @@ use super::invdyn::{self, InverseDynamics};
 use super::ring::successor;
 use super::{Closure, ControlDerivative, CycleOptions, LimitCycle, Ring, StageReport, StopReason};
 use crate::error::{Error, Result};
-use crate::model::Const;
-use crate::model::{Dynamics, Matrix, RunningCost, Vector};
+use crate::model::{
+    Alloc, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf, RunningCost, VectorOf, zeros,
+};
 use std::time::Instant;
 
 /// One ring point evaluated: the implicit control and what depends on it.
-#[derive(Clone, Copy, Debug)]
-struct Point<const NX: usize, const NU: usize> {
-    id: InverseDynamics<NX, NU>,
-    psi: Vector<NX>,
+#[derive(Clone, Debug)]
+struct Point<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    id: InverseDynamics<X, U>,
+    psi: VectorOf<X>,
     cost: f64,
 }
 
 /// The Levenberg-Marquardt optimiser of the penalty objective
 /// `sum_i [ l(x(i), u(i)) + lambda |W psi(i)|^2 ]` over the ring (§III-B), with its
-/// workspace: after construction no step allocates.
+/// workspace, sized once by the ring and the model: for compile-time sizes no step
+/// allocates (runtime-sized blocks allocate their temporaries).
 ///
 /// [`super::optimize`] drives it through the `lambda` continuation; a caller wanting full
 /// control runs [`CycleOptimizer::run_stage`] itself.
-pub struct CycleOptimizer<const NX: usize, const NU: usize> {
-    opts: CycleOptions<NX, NU>,
+pub struct CycleOptimizer<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    opts: CycleOptions<X, U>,
     /// 1 on the shift coordinates that are optimised.
-    mask: Vector<NX>,
+    mask: VectorOf<X>,
     free_shift: bool,
-    states: Vec<Vector<NX>>,
-    shift: Vector<NX>,
-    points: Vec<Point<NX, NU>>,
-    trial_states: Vec<Vector<NX>>,
-    trial_shift: Vector<NX>,
-    trial_points: Vec<Point<NX, NU>>,
+    states: Vec<VectorOf<X>>,
+    shift: VectorOf<X>,
+    points: Vec<Point<X, U>>,
+    trial_states: Vec<VectorOf<X>>,
+    trial_shift: VectorOf<X>,
+    trial_points: Vec<Point<X, U>>,
     /// Gradient and step, in the solver's block order.
-    grad: Vec<Vector<NX>>,
-    step: Vec<Vector<NX>>,
-    system: CyclicBlockCholesky<NX>,
+    grad: Vec<VectorOf<X>>,
+    step: Vec<VectorOf<X>>,
+    system: CyclicBlockCholesky<X>,
 }
 
-impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
+impl<X: Dim, U: Dim> CycleOptimizer<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
     /// A solver starting from `init` (and, optionally, warm-start controls for the inverse
-    /// dynamics), with the ring evaluated: an error if the options or the ring are invalid, or
-    /// if the model or the cost is not finite on the ring.
+    /// dynamics), with the ring evaluated: an error if the options or the ring are invalid
+    /// or of another size than the model, or if the model or the cost is not finite on the
+    /// ring.
     pub fn new<D, C>(
         d: &D,
         c: &C,
-        init: &Ring<NX>,
-        init_controls: Option<&[Vector<NU>]>,
-        opts: &CycleOptions<NX, NU>,
+        init: &Ring<X>,
+        init_controls: Option<&[VectorOf<U>]>,
+        opts: &CycleOptions<X, U>,
     ) -> Result<Self>
     where
-        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
     {
-        opts.validate()?;
+        let (xd, ud) = d.dims();
+        let (nx, nu) = (xd.value(), ud.value());
+        opts.validate_for(nx, nu)?;
+        if init.shift.len() != nx {
+            return Err(Error::Dimension {
+                field: "init.shift".into(),
+                expected: nx,
+                got: init.shift.len(),
+            });
+        }
         init.validate("init")?;
         let n = init.len();
-        let mut mask = Vector::<NX>::zeros();
+        let mut mask = zeros(xd);
         match &opts.closure {
             Closure::Exact => {
                 if init.shift.iter().any(|v| *v != 0.0) {
@@ -73,7 +94,7 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
                 for &c in coords {
                     mask[c] = 1.0;
                 }
-                if let Some(j) = (0..NX).find(|&j| mask[j] == 0.0 && init.shift[j] != 0.0) {
+                if let Some(j) = (0..nx).find(|&j| mask[j] == 0.0 && init.shift[j] != 0.0) {
                     return Err(Error::invalid(
                         format!("init.shift[{j}]"),
                         "non-zero on a coordinate whose shift is not optimised",
@@ -82,7 +103,7 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
             }
         }
         let free_shift = mask.iter().any(|v| *v != 0.0);
-        let mut u0 = vec![Vector::<NU>::zeros(); n];
+        let mut u0 = vec![zeros(ud); n];
         if let Some(uc) = init_controls {
             if uc.len() != n {
                 return Err(Error::Dimension {
@@ -92,6 +113,13 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
                 });
             }
             for (i, u) in uc.iter().enumerate() {
+                if u.len() != nu {
+                    return Err(Error::Dimension {
+                        field: format!("init_controls[{i}]"),
+                        expected: nu,
+                        got: u.len(),
+                    });
+                }
                 if u.iter().any(|v| !v.is_finite()) {
                     return Err(Error::invalid(
                         format!("init_controls[{i}]"),
@@ -99,42 +127,37 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
                     ));
                 }
             }
-            u0.copy_from_slice(uc);
+            u0.clone_from_slice(uc);
         }
-        let zero_lin = crate::model::Linearization {
-            next: Vector::zeros(),
-            fx: Matrix::zeros(),
-            fu: Matrix::zeros(),
-        };
-        let points: Vec<Point<NX, NU>> = u0
+        let points: Vec<Point<X, U>> = u0
             .iter()
             .map(|u| Point {
                 id: InverseDynamics {
-                    u: *u,
-                    lin: zero_lin,
-                    free: [true; NU],
+                    u: u.clone(),
+                    lin: Linearization::zeros(xd, ud),
+                    free: u.map(|_| true),
                     iterations: 0,
                     converged: false,
                 },
-                psi: Vector::zeros(),
+                psi: zeros(xd),
                 cost: 0.0,
             })
             .collect();
         let nb = if free_shift { 2 } else { 1 };
-        let system = CyclicBlockCholesky::new(n - 1, nb);
+        let system = CyclicBlockCholesky::new(xd, n - 1, nb);
         let blocks = system.blocks();
         let mut me = CycleOptimizer {
             opts: opts.clone(),
             mask,
             free_shift,
             states: init.states.clone(),
-            shift: init.shift,
+            shift: init.shift.clone(),
             trial_states: init.states.clone(),
-            trial_shift: init.shift,
+            trial_shift: init.shift.clone(),
             trial_points: points.clone(),
             points,
-            grad: vec![Vector::zeros(); blocks],
-            step: vec![Vector::zeros(); blocks],
+            grad: vec![zeros(xd); blocks],
+            step: vec![zeros(xd); blocks],
             system,
         };
         if let Err(i) = me.evaluate_trial(d, c) {
@@ -147,18 +170,18 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
     }
 
     /// The current ring.
-    pub fn ring(&self) -> Ring<NX> {
-        Ring::with_shift(self.states.clone(), self.shift)
+    pub fn ring(&self) -> Ring<X> {
+        Ring::with_shift(self.states.clone(), self.shift.clone())
     }
 
     /// The limit cycle at the current (last accepted) ring.
-    pub fn cycle(&self) -> LimitCycle<Const<NX>, Const<NU>> {
+    pub fn cycle(&self) -> LimitCycle<X, U> {
         let mut out = LimitCycle {
             states: self.states.clone(),
-            controls: self.points.iter().map(|p| p.id.u).collect(),
-            shift: self.shift,
+            controls: self.points.iter().map(|p| p.id.u.clone()).collect(),
+            shift: self.shift.clone(),
             costs: self.points.iter().map(|p| p.cost).collect(),
-            residuals: self.points.iter().map(|p| p.psi).collect(),
+            residuals: self.points.iter().map(|p| p.psi.clone()).collect(),
             average_cost: 0.0,
             max_dynamics_residual: 0.0,
         };
@@ -170,16 +193,16 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
     /// controls. `Err(i)` names the first point with a non-finite value.
     fn evaluate_trial<D, C>(&mut self, d: &D, c: &C) -> std::result::Result<(), usize>
     where
-        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
     {
         let n = self.trial_states.len();
         for i in 0..n {
-            let x = self.trial_states[i];
+            let x = &self.trial_states[i];
             let xn = successor(&self.trial_states, &self.trial_shift, i);
-            let id = invdyn::solve(d, &x, &xn, &self.points[i].id.u, &self.opts.inverse_dynamics);
+            let id = invdyn::solve(d, x, &xn, &self.points[i].id.u, &self.opts.inverse_dynamics);
             let psi = id.residual(&xn);
-            let cost = c.cost(&x, &id.u);
+            let cost = c.cost(x, &id.u);
             if !(id.is_finite() && cost.is_finite()) {
                 return Err(i);
             }
@@ -194,29 +217,26 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
         std::mem::swap(&mut self.shift, &mut self.trial_shift);
     }
 
-    /// Penalty objective at the current points.
-    fn objective(&self, lambda: f64) -> f64 {
+    /// Penalty objective of `points`.
+    fn penalty(&self, points: &[Point<X, U>], lambda: f64) -> f64 {
         let w2 = self
             .opts
             .inverse_dynamics
             .weights
             .component_mul(&self.opts.inverse_dynamics.weights);
-        self.points
+        points
             .iter()
             .map(|p| p.cost + lambda * p.psi.dot(&p.psi.component_mul(&w2)))
             .sum()
     }
 
+    /// Penalty objective at the current points.
+    fn objective(&self, lambda: f64) -> f64 {
+        self.penalty(&self.points, lambda)
+    }
+
     fn trial_objective(&self, lambda: f64) -> f64 {
-        let w2 = self
-            .opts
-            .inverse_dynamics
-            .weights
-            .component_mul(&self.opts.inverse_dynamics.weights);
-        self.trial_points
-            .iter()
-            .map(|p| p.cost + lambda * p.psi.dot(&p.psi.component_mul(&w2)))
-            .sum()
+        self.penalty(&self.trial_points, lambda)
     }
 
     #[inline]
@@ -232,45 +252,47 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
     /// assembled into `self.grad` and `self.system`. Returns `false` on a non-finite value.
     fn assemble<D, C>(&mut self, d: &D, c: &C, lambda: f64) -> bool
     where
-        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
     {
         let n = self.states.len();
-        let w = self.opts.inverse_dynamics.weights;
-        let w2 = w.component_mul(&w);
-        let w2m = Matrix::<NX, NX>::from_diagonal(&w2);
-        let mask = Matrix::<NX, NX>::from_diagonal(&self.mask);
+        let w = &self.opts.inverse_dynamics.weights;
+        let w2 = w.component_mul(w);
+        let w2m = MatrixOf::<X, X>::from_diagonal(&w2);
+        let mask = MatrixOf::<X, X>::from_diagonal(&self.mask);
+        let (xd, _) = self.mask.shape_generic();
+        let eye = MatrixOf::<X, X>::identity_generic(xd, xd);
         self.system.clear();
-        self.grad.iter_mut().for_each(|g| *g = Vector::zeros());
+        self.grad.iter_mut().for_each(|g| g.fill(0.0));
         for i in 0..n {
-            let p = self.points[i];
-            let x = self.states[i];
+            let p = &self.points[i];
+            let x = &self.states[i];
             let lin = &p.id.lin;
             let (du_a, du_b) = match self.opts.control_derivative {
-                ControlDerivative::GaussNewton => invdyn::control_derivatives(&p.id, &w, None),
+                ControlDerivative::GaussNewton => invdyn::control_derivatives(&p.id, w, None),
                 ControlDerivative::Exact => {
-                    let ct = d.contract_hessian(&x, &p.id.u, &p.psi.component_mul(&w2));
-                    invdyn::control_derivatives(&p.id, &w, Some((&ct.uu, &ct.ux)))
+                    let ct = d.contract_hessian(x, &p.id.u, &p.psi.component_mul(&w2));
+                    invdyn::control_derivatives(&p.id, w, Some((&ct.uu, &ct.ux)))
                 }
             };
             // Total Jacobians of psi = b - f(a, u(a, b)).
-            let ja = -lin.fx - lin.fu * du_a;
-            let jb = Matrix::<NX, NX>::identity() - lin.fu * du_b;
-            let q = c.quadratize(&x, &p.id.u);
+            let ja = -&lin.fx - &lin.fu * &du_a;
+            let jb = &eye - &lin.fu * &du_b;
+            let q = c.quadratize(x, &p.id.u);
             let wpsi = p.psi.component_mul(&w2);
-            let ga = q.lx + du_a.tr_mul(&q.lu) + 2.0 * lambda * ja.tr_mul(&wpsi);
+            let ga = &q.lx + du_a.tr_mul(&q.lu) + 2.0 * lambda * ja.tr_mul(&wpsi);
             let gb = du_b.tr_mul(&q.lu) + 2.0 * lambda * jb.tr_mul(&wpsi);
             // Cost Hessian through the linear control map u = u0 + du_a da + du_b db.
-            let luu_a = q.luu * du_a;
-            let luu_b = q.luu * du_b;
+            let luu_a = &q.luu * &du_a;
+            let luu_b = &q.luu * &du_b;
             let lux_t_b = q.lux.tr_mul(&du_b);
-            let haa = q.lxx
+            let haa = &q.lxx
                 + du_a.tr_mul(&q.lux)
                 + q.lux.tr_mul(&du_a)
                 + du_a.tr_mul(&luu_a)
-                + 2.0 * lambda * ja.tr_mul(&(w2m * ja));
-            let hab = lux_t_b + du_a.tr_mul(&luu_b) + 2.0 * lambda * ja.tr_mul(&(w2m * jb));
-            let hbb = du_b.tr_mul(&luu_b) + 2.0 * lambda * jb.tr_mul(&(w2m * jb));
+                + 2.0 * lambda * ja.tr_mul(&(&w2m * &ja));
+            let hab = lux_t_b + du_a.tr_mul(&luu_b) + 2.0 * lambda * ja.tr_mul(&(&w2m * &jb));
+            let hbb = du_b.tr_mul(&luu_b) + 2.0 * lambda * jb.tr_mul(&(&w2m * &jb));
             let ok = [ga.iter(), gb.iter()]
                 .into_iter()
                 .flatten()
@@ -284,23 +306,24 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
             }
             let (sa, sb) = (self.slot(i), self.slot((i + 1) % n));
             let (ia, ib) = (self.system.index(sa), self.system.index(sb));
-            self.grad[ia] += ga;
-            self.grad[ib] += gb;
+            self.grad[ia] += &ga;
+            self.grad[ib] += &gb;
             self.system.add(sa, sa, &haa);
             self.system.add(sb, sb, &hbb);
-            self.system.add(sb, sa, &hab.transpose());
+            let hab_t = hab.transpose();
+            self.system.add(sb, sa, &hab_t);
             if self.free_shift && i + 1 == n {
                 let ss = Slot::Border(1);
                 let is = self.system.index(ss);
-                self.grad[is] += mask * gb;
-                self.system.add(ss, ss, &(mask * hbb * mask));
-                self.system.add(ss, sb, &(mask * hbb));
-                self.system.add(ss, sa, &(mask * hab.transpose()));
+                self.grad[is] += &mask * &gb;
+                self.system.add(ss, ss, &(&mask * &hbb * &mask));
+                self.system.add(ss, sb, &(&mask * &hbb));
+                self.system.add(ss, sa, &(&mask * &hab_t));
             }
         }
         if self.free_shift {
             // Coordinates of the shift that are not optimised: unit diagonal, zero gradient.
-            let fixed = Matrix::<NX, NX>::from_diagonal(&self.mask.map(|m| 1.0 - m));
+            let fixed = MatrixOf::<X, X>::from_diagonal(&self.mask.map(|m| 1.0 - m));
             self.system.add(Slot::Border(1), Slot::Border(1), &fixed);
         }
         true
@@ -323,9 +346,10 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
         let n = self.states.len();
         for i in 0..n {
             let k = self.system.index(self.slot(i));
-            self.trial_states[i] = self.states[i] + self.step[k];
+            self.trial_states[i].copy_from(&self.states[i]);
+            self.trial_states[i] += &self.step[k];
         }
-        self.trial_shift = self.shift;
+        self.trial_shift.copy_from(&self.shift);
         if self.free_shift {
             let k = self.system.index(Slot::Border(1));
             self.trial_shift += self.step[k].component_mul(&self.mask);
@@ -346,8 +370,8 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
         deadline: Option<Instant>,
     ) -> StageReport
     where
-        D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-        C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
     {
         let t0 = Instant::now();
         let mut rep = StageReport {
@@ -375,8 +399,8 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
             rep
         };
         // Re-evaluate (warm-started) at the current ring.
-        self.trial_states.copy_from_slice(&self.states);
-        self.trial_shift = self.shift;
+        self.trial_states.clone_from_slice(&self.states);
+        self.trial_shift.copy_from(&self.shift);
         let valid = lambda.is_finite() && lambda > 0.0;
         if !valid || self.evaluate_trial(d, c).is_err() {
             let f = self.objective(if valid { lambda } else { 0.0 });
@@ -421,7 +445,8 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
                 continue;
             }
             for (s, g) in self.step.iter_mut().zip(&self.grad) {
-                *s = -g;
+                s.copy_from(g);
+                s.neg_mut();
             }
             self.system.solve(&mut self.step);
             let gd: f64 = self.step.iter().zip(&self.grad).map(|(s, g)| s.dot(g)).sum();
@@ -483,26 +508,30 @@ impl<const NX: usize, const NU: usize> CycleOptimizer<NX, NU> {
 /// The penalty objective `sum_i [ l(x(i), u(i)) + lambda |W psi(i)|^2 ]` of §III-B at a ring,
 /// with its gradient (the one the solver uses): a diagnostic for derivative checks.
 #[derive(Clone, Debug, PartialEq)]
-pub struct PenaltyEvaluation<const NX: usize> {
+pub struct PenaltyEvaluation<X: Dim>
+where
+    DefaultAllocator: crate::model::Allocator<X>,
+{
     /// The objective.
     pub objective: f64,
     /// Its gradient with respect to each ring state.
-    pub gradient: Vec<Vector<NX>>,
+    pub gradient: Vec<VectorOf<X>>,
     /// Its gradient with respect to the shift (zero on coordinates that are not optimised).
-    pub shift_gradient: Vector<NX>,
+    pub shift_gradient: VectorOf<X>,
 }
 
 /// Evaluate [`PenaltyEvaluation`] at `ring` (controls by inverse dynamics from zero).
-pub fn penalty_objective<D, C, const NX: usize, const NU: usize>(
+pub fn penalty_objective<D, C, X: Dim, U: Dim>(
     d: &D,
     c: &C,
-    ring: &Ring<NX>,
+    ring: &Ring<X>,
     lambda: f64,
-    opts: &CycleOptions<NX, NU>,
-) -> Result<PenaltyEvaluation<NX>>
+    opts: &CycleOptions<X, U>,
+) -> Result<PenaltyEvaluation<X>>
 where
-    D: Dynamics<Const<NX>, Const<NU>> + ?Sized,
-    C: RunningCost<Const<NX>, Const<NU>> + ?Sized,
+    D: Dynamics<X, U> + ?Sized,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
 {
     if !(lambda.is_finite() && lambda > 0.0) {
         return Err(Error::invalid(
@@ -517,11 +546,13 @@ where
         ));
     }
     let n = ring.len();
-    let gradient = (0..n).map(|i| opt.grad[opt.system.index(opt.slot(i))]).collect();
+    let gradient = (0..n)
+        .map(|i| opt.grad[opt.system.index(opt.slot(i))].clone())
+        .collect();
     let shift_gradient = if opt.free_shift {
-        opt.grad[opt.system.index(Slot::Border(1))]
+        opt.grad[opt.system.index(Slot::Border(1))].clone()
     } else {
-        Vector::zeros()
+        opt.shift.map(|_| 0.0)
     };
     Ok(PenaltyEvaluation {
         objective: opt.objective(lambda),

@@ -992,7 +992,97 @@ where
         C: RunningCost<X, U> + ?Sized,
         T: TerminalCost<X> + ?Sized,
     {
+        self.solve_with(dynamics, cost, terminal, x0, warm, |_| {})
+    }
+
+    /// [`Ddp::solve`] calling `on_iteration` after every iteration (one backward pass and its
+    /// line search), as Crocoddyl's solver callbacks do: to log or plot the convergence. The
+    /// iteration reads as its steps: the derivatives along the nominal trajectory (eqs.
+    /// 11a-e), the regularised backward pass (eqs. 12-13), the forward pass with line search
+    /// (eq. 14), the acceptance and the regularisation update.
+    pub fn solve_with<D, C, T, F>(
+        &mut self,
+        dynamics: &D,
+        cost: &C,
+        terminal: &T,
+        x0: &VectorOf<X>,
+        warm: WarmStart<'_, X, U>,
+        mut on_iteration: F,
+    ) -> Result<SolveSummary>
+    where
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
+        T: TerminalCost<X> + ?Sized,
+        F: FnMut(&Iteration),
+    {
         let start = Instant::now();
+        let j0 = self.initial_rollout(dynamics, cost, terminal, x0, warm)?;
+        let mut summary = SolveSummary {
+            cost: j0,
+            initial_cost: j0,
+            iterations: 0,
+            accepted: 0,
+            mu: self.mu,
+            last_alpha: 0.0,
+            expected_reduction: f64::NAN,
+            stop: StopReason::MaxIterations,
+        };
+        let mut need_derivatives = true;
+        while summary.iterations < self.options.max_iterations {
+            if out_of_time(start, &self.options) {
+                summary.stop = StopReason::TimeBudget;
+                break;
+            }
+            if need_derivatives && !self.linearize_all(dynamics, cost)? {
+                summary.stop = StopReason::NonFiniteDerivatives;
+                break;
+            }
+            let Some(dv) = self.regularized_backward_pass(dynamics, terminal) else {
+                summary.stop = StopReason::NoDescent;
+                break;
+            };
+            summary.iterations += 1;
+            let expected_full = -(dv[0] + dv[1]);
+            summary.expected_reduction = expected_full;
+            // Converged: the full step is still taken when it does not increase the cost (it
+            // is nearly free and polishes the answer), then the solver stops.
+            let converged = expected_full.abs() <= self.options.tolerance * (1.0 + self.cost.abs());
+            let accepted = self.line_search(dynamics, cost, terminal, x0, dv, converged, start)?;
+            let stop = self.accept(accepted, converged, &mut summary);
+            need_derivatives = accepted.is_some();
+            on_iteration(&Iteration {
+                iteration: summary.iterations,
+                cost: self.cost,
+                expected_reduction: expected_full,
+                alpha: accepted.map(|(alpha, _)| alpha),
+                mu: self.mu,
+            });
+            if let Some(stop) = stop {
+                summary.stop = stop;
+                break;
+            }
+        }
+        summary.cost = self.cost;
+        summary.mu = self.mu;
+        Ok(summary)
+    }
+
+    /// Check the inputs, set the controls from the warm start and roll them out from `x0`
+    /// (eq. 14a): the nominal trajectory and its cost. On error the workspace keeps its
+    /// previous trajectory.
+    fn initial_rollout<D, C, T>(
+        &mut self,
+        dynamics: &D,
+        cost: &C,
+        terminal: &T,
+        x0: &VectorOf<X>,
+        warm: WarmStart<'_, X, U>,
+    ) -> Result<f64>
+    where
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
+        T: TerminalCost<X> + ?Sized,
+    {
         let (nx, nu) = (self.dims.0.value(), self.dims.1.value());
         let (mx, mdu) = dynamics.dims();
         if (mx.value(), mdu.value()) != (nx, nu) {
@@ -1071,143 +1161,158 @@ where
         std::mem::swap(&mut self.us, &mut self.us_new);
         self.cost = j0;
         self.has_trajectory = true;
+        Ok(j0)
+    }
 
-        let out_of_time = |opts: &DdpOptions<U>| {
-            opts.max_seconds
-                .is_some_and(|s| start.elapsed().as_secs_f64() >= s)
-        };
-        let mut summary = SolveSummary {
-            cost: j0,
-            initial_cost: j0,
-            iterations: 0,
-            accepted: 0,
-            mu: self.mu,
-            last_alpha: 0.0,
-            expected_reduction: f64::NAN,
-            stop: StopReason::MaxIterations,
-        };
-        let mut need_derivatives = true;
-        'outer: while summary.iterations < self.options.max_iterations {
-            if out_of_time(&self.options) {
-                summary.stop = StopReason::TimeBudget;
-                break;
-            }
-            if need_derivatives {
-                if !self.linearize_all(dynamics, cost)? {
-                    summary.stop = StopReason::NonFiniteDerivatives;
-                    break;
-                }
-                need_derivatives = false;
-            }
-            // Backward pass, increasing the regularisation until Q_uu is positive definite.
-            let dv = loop {
-                match self.backward_pass(dynamics, terminal) {
-                    Some(dv) => break dv,
-                    None => {
-                        self.increase_mu();
-                        if self.mu > self.options.mu_max {
-                            summary.stop = StopReason::NoDescent;
-                            break 'outer;
-                        }
-                    }
-                }
-            };
-            summary.iterations += 1;
-            let expected_full = -(dv[0] + dv[1]);
-            summary.expected_reduction = expected_full;
-            // Converged: the full step is still taken when it does not increase the cost (it
-            // is nearly free and polishes the answer), then the solver stops.
-            let converged = expected_full.abs() <= self.options.tolerance * (1.0 + self.cost.abs());
-            let n_alphas = if converged { 1 } else { self.options.alphas.len() };
-            // Forward pass with backtracking line search (eq. 14).
-            let mut accepted = None;
-            for ai in 0..n_alphas {
-                let alpha = self.options.alphas[ai];
-                self.xs_new[0].copy_from(x0);
-                let w = &mut self.work;
-                for i in 0..self.horizon {
-                    let (done, next) = self.xs_new.split_at_mut(i + 1);
-                    let (x_new, x) = (&done[i], &self.xs[i]);
-                    for j in 0..nx {
-                        w.dx[j] = x_new[j] - x[j];
-                    }
-                    kernels::mul_to(&mut w.kdx, &self.gains[i], &w.dx);
-                    let (u_new, u, k) = (&mut self.us_new[i], &self.us[i], &self.k[i]);
-                    for j in 0..nu {
-                        u_new[j] = u[j] + k[j] * alpha + w.kdx[j];
-                    }
-                    if let Some(l) = &self.options.limits {
-                        l.clamp_mut(u_new);
-                    }
-                    dynamics.step_into(x_new, u_new, &mut next[0]);
-                    if next[0].len() != nx {
-                        return Err(Error::Dimension {
-                            field: "dynamics step".into(),
-                            expected: nx,
-                            got: next[0].len(),
-                        });
-                    }
-                }
-                let Some(jn) = (self.xs_new.iter().all(all_finite))
-                    .then(|| trajectory_cost(cost, terminal, &self.xs_new, &self.us_new))
-                    .flatten()
-                else {
-                    continue;
-                };
-                let expected = -(alpha * dv[0] + alpha * alpha * dv[1]);
-                let actual = self.cost - jn;
-                let ratio = if expected > 0.0 {
-                    actual / expected
-                } else {
-                    actual.signum()
-                };
-                if (converged || ratio > self.options.accept_ratio) && actual >= 0.0 {
-                    accepted = Some((alpha, jn));
-                    break;
-                }
-                if ai + 1 < n_alphas && out_of_time(&self.options) {
-                    break;
-                }
-            }
-            if converged {
-                if let Some((alpha, jn)) = accepted {
-                    std::mem::swap(&mut self.xs, &mut self.xs_new);
-                    std::mem::swap(&mut self.us, &mut self.us_new);
-                    self.cost = jn;
-                    summary.accepted += 1;
-                    summary.last_alpha = alpha;
-                }
-                summary.stop = StopReason::Converged;
-                break;
-            }
-            match accepted {
-                Some((alpha, jn)) => {
-                    std::mem::swap(&mut self.xs, &mut self.xs_new);
-                    std::mem::swap(&mut self.us, &mut self.us_new);
-                    let improvement = self.cost - jn;
-                    self.cost = jn;
-                    summary.accepted += 1;
-                    summary.last_alpha = alpha;
-                    need_derivatives = true;
-                    self.decrease_mu();
-                    if improvement <= self.options.tolerance * (1.0 + jn.abs()) && alpha == 1.0 {
-                        summary.stop = StopReason::Converged;
-                        break;
-                    }
-                }
+    /// The backward pass (eqs. 12-13), raising the regularisation until `Q_uu` is positive
+    /// definite; `None` when it passes its maximum.
+    fn regularized_backward_pass<D, T>(&mut self, dynamics: &D, terminal: &T) -> Option<[f64; 2]>
+    where
+        D: Dynamics<X, U> + ?Sized,
+        T: TerminalCost<X> + ?Sized,
+    {
+        loop {
+            match self.backward_pass(dynamics, terminal) {
+                Some(dv) => return Some(dv),
                 None => {
                     self.increase_mu();
                     if self.mu > self.options.mu_max {
-                        summary.stop = StopReason::NoDescent;
-                        break;
+                        return None;
                     }
                 }
             }
         }
-        summary.cost = self.cost;
-        summary.mu = self.mu;
-        Ok(summary)
     }
+
+    /// The forward pass with backtracking line search (eq. 14): new controls
+    /// `u + alpha k + K (x_new - x)` rolled out into the trial trajectory, for each step length
+    /// in turn until one reduces the cost enough (only the full step when `converged`).
+    /// Returns the accepted step length and cost.
+    #[allow(clippy::too_many_arguments)]
+    fn line_search<D, C, T>(
+        &mut self,
+        dynamics: &D,
+        cost: &C,
+        terminal: &T,
+        x0: &VectorOf<X>,
+        dv: [f64; 2],
+        converged: bool,
+        start: Instant,
+    ) -> Result<Option<(f64, f64)>>
+    where
+        D: Dynamics<X, U> + ?Sized,
+        C: RunningCost<X, U> + ?Sized,
+        T: TerminalCost<X> + ?Sized,
+    {
+        let (nx, nu) = (self.dims.0.value(), self.dims.1.value());
+        let n_alphas = if converged { 1 } else { self.options.alphas.len() };
+        let mut accepted = None;
+        for ai in 0..n_alphas {
+            let alpha = self.options.alphas[ai];
+            self.xs_new[0].copy_from(x0);
+            let w = &mut self.work;
+            for i in 0..self.horizon {
+                let (done, next) = self.xs_new.split_at_mut(i + 1);
+                let (x_new, x) = (&done[i], &self.xs[i]);
+                for j in 0..nx {
+                    w.dx[j] = x_new[j] - x[j];
+                }
+                kernels::mul_to(&mut w.kdx, &self.gains[i], &w.dx);
+                let (u_new, u, k) = (&mut self.us_new[i], &self.us[i], &self.k[i]);
+                for j in 0..nu {
+                    u_new[j] = u[j] + k[j] * alpha + w.kdx[j];
+                }
+                if let Some(l) = &self.options.limits {
+                    l.clamp_mut(u_new);
+                }
+                dynamics.step_into(x_new, u_new, &mut next[0]);
+                if next[0].len() != nx {
+                    return Err(Error::Dimension {
+                        field: "dynamics step".into(),
+                        expected: nx,
+                        got: next[0].len(),
+                    });
+                }
+            }
+            let Some(jn) = (self.xs_new.iter().all(all_finite))
+                .then(|| trajectory_cost(cost, terminal, &self.xs_new, &self.us_new))
+                .flatten()
+            else {
+                continue;
+            };
+            let expected = -(alpha * dv[0] + alpha * alpha * dv[1]);
+            let actual = self.cost - jn;
+            let ratio = if expected > 0.0 {
+                actual / expected
+            } else {
+                actual.signum()
+            };
+            if (converged || ratio > self.options.accept_ratio) && actual >= 0.0 {
+                accepted = Some((alpha, jn));
+                break;
+            }
+            if ai + 1 < n_alphas && out_of_time(start, &self.options) {
+                break;
+            }
+        }
+        Ok(accepted)
+    }
+
+    /// Accept the line search's step (the trial trajectory becomes the nominal one) and update
+    /// the regularisation: down after a step, up after none. Returns why to stop, if so.
+    fn accept(
+        &mut self,
+        accepted: Option<(f64, f64)>,
+        converged: bool,
+        summary: &mut SolveSummary,
+    ) -> Option<StopReason> {
+        if let Some((alpha, jn)) = accepted {
+            std::mem::swap(&mut self.xs, &mut self.xs_new);
+            std::mem::swap(&mut self.us, &mut self.us_new);
+            let improvement = self.cost - jn;
+            self.cost = jn;
+            summary.accepted += 1;
+            summary.last_alpha = alpha;
+            if converged {
+                return Some(StopReason::Converged);
+            }
+            self.decrease_mu();
+            if improvement <= self.options.tolerance * (1.0 + jn.abs()) && alpha == 1.0 {
+                return Some(StopReason::Converged);
+            }
+            return None;
+        }
+        if converged {
+            return Some(StopReason::Converged);
+        }
+        self.increase_mu();
+        (self.mu > self.options.mu_max).then_some(StopReason::NoDescent)
+    }
+}
+
+/// Whether the wall-clock budget of `options` is used up since `start`.
+fn out_of_time<U: Dim>(start: Instant, options: &DdpOptions<U>) -> bool
+where
+    DefaultAllocator: Allocator<U>,
+{
+    options
+        .max_seconds
+        .is_some_and(|s| start.elapsed().as_secs_f64() >= s)
+}
+
+/// What one iteration of [`Ddp::solve_with`] did, passed to its callback.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Iteration {
+    /// The iteration's number, from 1.
+    pub iteration: usize,
+    /// The cost of the nominal trajectory after the iteration.
+    pub cost: f64,
+    /// The expected reduction of a full step (eq. 13 summed over the horizon).
+    pub expected_reduction: f64,
+    /// The step length accepted by the line search, `None` when every step was rejected.
+    pub alpha: Option<f64>,
+    /// The regularisation after the iteration.
+    pub mu: f64,
 }
 
 #[cfg(test)]

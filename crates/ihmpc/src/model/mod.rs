@@ -24,7 +24,7 @@ pub use runtime::RuntimeSized;
 use nalgebra::{OMatrix, OVector, SMatrix, SVector};
 
 pub use nalgebra::allocator::Allocator;
-pub use nalgebra::{Const, DefaultAllocator, Dim, Dyn};
+pub use nalgebra::{Const, DefaultAllocator, Dim, DimName, Dyn};
 
 /// A column vector of `N` reals (compile-time size).
 pub type Vector<const N: usize> = SVector<f64, N>;
