@@ -288,6 +288,10 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
     )
     .unwrap();
     let out = dir.join("out");
+    // An earlier run's figure (a folder of a version before run.json): replaced, not kept
+    // beside this run without figures.
+    std::fs::create_dir_all(out.join("cycle")).unwrap();
+    std::fs::write(out.join("cycle/animation.gif"), "GIF89a").unwrap();
     let (ok, _, err) = run_ihmpc(&[
         "hopper",
         "--out",
@@ -299,6 +303,21 @@ fn hopper_pipeline_writes_its_summary_and_names_bad_settings() {
     assert!(ok, "{err}");
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert!(!out.join("cycle/animation.gif").exists());
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+    assert_eq!(s["run"], manifest["run"]);
+    assert_eq!(s["run"]["settings"], s["config"]);
+    let listed: Vec<&str> = manifest["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["path"].as_str().unwrap())
+        .collect();
+    assert!(listed.contains(&"summary.json") && listed.contains(&"recovery.json"));
+    assert!(listed.contains(&"steady/trajectory.json"), "{listed:?}");
+    let entries = std::fs::read_dir(&dir).unwrap().count();
+    assert_eq!(entries, 2, "only settings.json and out");
     for path in [
         "/cycle/mean_speed",
         "/cycle/average_cost",

@@ -96,6 +96,21 @@ fn small_run_writes_summary_policies_and_figure() {
     assert_eq!(policies["policies"]["mdp"].as_array().unwrap().len(), 3600);
     let png = std::fs::read(dir.join("policy.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
+    // The folder is one run: its manifest lists every file and carries the summary's run.
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run.json")).unwrap()).unwrap();
+    assert_eq!(manifest["run"], summary["run"]);
+    assert_eq!(summary["run"]["settings"]["grid_nodes"], 60);
+    let listed: Vec<&str> = manifest["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["path"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        listed,
+        ["policies.json", "policy.png", "policy.svg", "summary.json"]
+    );
     assert!(
         std::fs::read_to_string(dir.join("policy.svg"))
             .unwrap()

@@ -186,7 +186,14 @@ impl RunDir {
         check_replaceable(target, &known)?;
         remove_stale(&parent, &name, target);
         let staging = parent.join(format!("{name}.tmp-{}", run.id));
-        std::fs::create_dir(&staging).map_err(|e| io_err(&staging, e))?;
+        std::fs::create_dir(&staging).map_err(|e| Error::Io {
+            path: format!(
+                "{} (creating its staging folder {})",
+                target.display(),
+                staging.display()
+            ),
+            source: e,
+        })?;
         Ok(RunDir {
             target: target.to_path_buf(),
             staging,

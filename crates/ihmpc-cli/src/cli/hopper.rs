@@ -6,8 +6,8 @@ use clap::{Args, Subcommand};
 use ihmpc::model::{Dynamics, Vector};
 use ihmpc_paper::systems::hopper::{Hopper, HopperConfig, NU, NX, TorqueLimit, Trajectory};
 use serde_json::json;
-use std::io::{BufRead, Write};
-use std::path::PathBuf;
+use std::io::{BufRead, Read, Write};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The hopper: model description, simulation steps, benchmark and figures.
@@ -16,7 +16,8 @@ pub struct HopperArgs {
     #[command(subcommand)]
     command: Option<HopperCommand>,
     /// Output folder of the whole hopper pipeline (limit cycle, value function, IHMPC,
-    /// recovery, pushes, model error, plain MPC; summary.json and figures).
+    /// recovery, pushes, model error, plain MPC; summary.json, run.json and figures); replaced
+    /// whole at the end of the run, left as it was if the run fails or is interrupted.
     #[arg(long)]
     out: Option<PathBuf>,
     #[command(flatten)]
@@ -61,8 +62,12 @@ enum HopperCommand {
     Step(StepArgs),
     /// Draw a trajectory file: filmstrip PNG and SVG, animated GIF.
     Draw(DrawArgs),
-    /// Run a controller from a given initial state: trajectory, outcome and figures.
+    /// Run a controller from a given initial state, or from each of many: trajectory, outcome
+    /// and figures.
     Run(RunArgs),
+    /// Compute the offline stage (limit cycle and value models) once and save it for
+    /// `hopper run --offline FILE`.
+    Offline(OfflineArgs),
     /// Live view in the browser: IHMPC drives the hopper in real time; push it, throw it
     /// upside down, switch to plain MPC, lengthen the plant's top segment.
     Live(LiveArgs),
@@ -109,10 +114,26 @@ enum ControllerArg {
 }
 
 #[derive(Args, Debug)]
+struct OfflineArgs {
+    /// Output file (JSON, format `ihmpc-hopper-offline-1`): the limit cycle, the value models,
+    /// and the settings and model they were made for; written atomically.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    task: TaskArgs,
+}
+
+#[derive(Args, Debug)]
 struct RunArgs {
-    /// Initial state: JSON `{"state": [10 numbers]}` (layout of `ihmpc hopper model`).
+    /// Initial state: JSON `{"state": [10 numbers]}` (layout of `ihmpc hopper model`); or JSON
+    /// lines, one such object per line (a `.jsonl` file, or any file of more than one), for one
+    /// run per start (at most 10,000 starts, lines of at most 64 KiB, 16 MiB in all).
     #[arg(long)]
     init: PathBuf,
+    /// The offline stage saved by `ihmpc hopper offline` (instead of computing it); it must
+    /// have been made with this run's --target-speed, --gait-speed and --torque-limit.
+    #[arg(long)]
+    offline: Option<PathBuf>,
     /// TOML model of the plant (defaults: the paper's hopper); the planner keeps the nominal
     /// model.
     #[arg(long)]
@@ -126,7 +147,9 @@ struct RunArgs {
     /// Planning horizon (steps).
     #[arg(long, default_value_t = 10)]
     horizon: usize,
-    /// Output folder (trajectory.json, outcome.json, filmstrip.png/.svg, animation.gif).
+    /// Output folder (trajectory.json, outcome.json, filmstrip.png/.svg, animation.gif,
+    /// run.json; for many starts summary.json and one such folder per start); replaced whole at
+    /// the end of the run, left as it was if the run fails or is interrupted.
     #[arg(long)]
     out: PathBuf,
     /// Skip the filmstrip and animation.
@@ -296,11 +319,12 @@ pub fn run(args: HopperArgs) -> Result<()> {
         Some(HopperCommand::Step(a)) => step(&a),
         Some(HopperCommand::Draw(a)) => draw(&a),
         Some(HopperCommand::Run(a)) => run_one(&a),
+        Some(HopperCommand::Offline(a)) => offline(&a),
         Some(HopperCommand::Live(a)) => live(&a),
         None => match args.out {
             Some(out) => pipeline(&args.pipeline, &out),
             None => bail!(
-                "missing --out DIR or a subcommand: one of model, step, draw, run, live (see `ihmpc hopper --help`)"
+                "missing --out DIR or a subcommand: one of model, step, draw, run, offline, live (see `ihmpc hopper --help`)"
             ),
         },
     }
@@ -348,7 +372,9 @@ fn step(a: &StepArgs) -> Result<()> {
     let mut out = stdout.lock();
     let mut buf = Vec::new();
     for lineno in 1.. {
-        let Some(line) = read_line(&mut input, &mut buf).with_context(|| format!("stdin line {lineno}"))?
+        let Some(line) = read_line(&mut input, &mut buf)
+            .context("reading stdin")
+            .with_context(|| format!("stdin line {lineno}"))?
         else {
             break;
         };
@@ -391,9 +417,7 @@ fn step(a: &StepArgs) -> Result<()> {
 /// not UTF-8.
 fn read_line<'b>(input: &mut impl BufRead, buf: &'b mut Vec<u8>) -> Result<Option<&'b str>> {
     buf.clear();
-    let n = std::io::Read::take(&mut *input, MAX_LINE_BYTES as u64 + 1)
-        .read_until(b'\n', buf)
-        .context("reading stdin")?;
+    let n = std::io::Read::take(&mut *input, MAX_LINE_BYTES as u64 + 1).read_until(b'\n', buf)?;
     if n == 0 {
         return Ok(None);
     }
@@ -605,7 +629,7 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
     config.restart_every_step &= !a.no_restarts;
     config.progress &= !a.quiet;
     config.validate().context("invalid pipeline settings")?;
-    let s = hp::run(&config, out).context("hopper pipeline failed")?;
+    let s = hp::run(&config, out, &super::new_run()).context("hopper pipeline failed")?;
     let brief = json!({
         "cycle": {"mean_speed": s.cycle.mean_speed, "average_cost": s.cycle.average_cost,
                   "max_dynamics_residual": s.cycle.max_dynamics_residual,
@@ -625,28 +649,149 @@ fn pipeline(a: &PipelineArgs, out: &std::path::Path) -> Result<()> {
         "plain_mpc": {"success_rate": s.plain_mpc.success_rate, "ihmpc_success_rate": s.plain_mpc.ihmpc_success_rate,
                       "shortest_horizon_that_hops": s.plain_mpc.shortest_horizon_that_hops},
         "seconds": s.seconds,
+        "run": {"id": s.run.id, "version": s.run.version},
     });
     println!("{}", serde_json::to_string_pretty(&brief)?);
     println!("wrote {}", out.display());
     Ok(())
 }
 
-fn run_one(a: &RunArgs) -> Result<()> {
-    use ihmpc_paper::experiments::hopper_pipeline as hp;
-    use ihmpc_paper::experiments::hopper_trials::{self, Controller, Criterion, Offline};
-    let text = ihmpc::io::read_to_string(&a.init)?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{}: invalid JSON", a.init.display()))?;
+/// Largest `--init` file of `ihmpc hopper run` (bytes): 16 MiB, some 60,000 start lines.
+pub const MAX_INIT_BYTES: u64 = 16 << 20;
+
+/// Longest line of a JSON-lines `--init` file (bytes, without its newline): 64 KiB, some 200
+/// times a start line.
+pub const MAX_INIT_LINE_BYTES: usize = 64 << 10;
+
+/// The names at the top of a `hopper run` folder (besides `run.json`).
+const RUN_OUTPUTS: [&str; 5] = [
+    "trajectory.json",
+    "outcome.json",
+    "filmstrip.png",
+    "filmstrip.svg",
+    "animation.gif",
+];
+
+/// The starts of `hopper run --init FILE`.
+struct Starts {
+    /// JSON lines: one run per start, each in a folder of its own.
+    many: bool,
+    /// Each start with its line in the file (1 for the single-start form).
+    states: Vec<(usize, Vector<NX>)>,
+}
+
+/// The state of a start object `{"state": [10 numbers]}`.
+fn start_of(v: &serde_json::Value) -> Result<Vector<NX>> {
     if !v.is_object() {
+        bail!("expected an object {{\"state\": [10 numbers]}}");
+    }
+    parse_vec::<NX>(v, "state")
+}
+
+/// Read `--init FILE`: one start object (the whole file), or JSON lines of them (a `.jsonl`
+/// file, or one that is not a single JSON value), bounded in size, line length and number of
+/// starts; errors name the file and the line.
+fn read_starts(path: &Path) -> Result<Starts> {
+    use ihmpc_paper::experiments::hopper_trials::MAX_TRIALS;
+    let name = path.display();
+    let file = std::fs::File::open(path).with_context(|| format!("cannot read {name}"))?;
+    let mut bytes = Vec::new();
+    file.take(MAX_INIT_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .with_context(|| format!("cannot read {name}"))?;
+    if bytes.len() as u64 > MAX_INIT_BYTES {
+        bail!("{name}: larger than {MAX_INIT_BYTES} bytes");
+    }
+    let text = String::from_utf8(bytes).map_err(|_| anyhow!("{name}: not UTF-8"))?;
+    let jsonl = path.extension().is_some_and(|e| e == "jsonl");
+    if !jsonl && let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
+        let x = start_of(&v).with_context(|| name.to_string())?;
+        return Ok(Starts {
+            many: false,
+            states: vec![(1, x)],
+        });
+    }
+    let mut states = Vec::new();
+    for (i, line) in text.split('\n').enumerate() {
+        let lineno = i + 1;
+        let line = line.strip_suffix('\r').unwrap_or(line);
+        if line.len() > MAX_INIT_LINE_BYTES {
+            bail!("{name} line {lineno}: longer than {MAX_INIT_LINE_BYTES} bytes");
+        }
+        if line.trim().is_empty() {
+            continue;
+        }
+        if states.len() == MAX_TRIALS {
+            bail!("{name} line {lineno}: more than {MAX_TRIALS} starts");
+        }
+        let v: serde_json::Value =
+            serde_json::from_str(line).with_context(|| format!("{name} line {lineno}: invalid JSON"))?;
+        let x = start_of(&v).with_context(|| format!("{name} line {lineno}"))?;
+        states.push((lineno, x));
+    }
+    if states.is_empty() {
+        bail!("{name}: no start: expected {{\"state\": [10 numbers]}}, or one such object per line");
+    }
+    Ok(Starts { many: true, states })
+}
+
+/// The gait settings of `hopper run` and `hopper offline`: the defaults with the task options.
+fn gait_config(task: &TaskArgs) -> Result<ihmpc_paper::experiments::hopper::GaitConfig> {
+    let mut gait = ihmpc_paper::experiments::hopper::GaitConfig::default();
+    task.apply(&mut gait);
+    gait.validate().context("invalid task options")?;
+    Ok(gait)
+}
+
+fn offline(a: &OfflineArgs) -> Result<()> {
+    use ihmpc_paper::experiments::hopper_pipeline::{self as hp, PipelineConfig, SavedOffline};
+    let config = PipelineConfig {
+        gait: gait_config(&a.task)?,
+        ..PipelineConfig::default()
+    };
+    config.validate().context("invalid task options")?;
+    // The output checked before the work: a file name in a writable folder.
+    let out = &a.out;
+    if out.file_name().is_none() || out.is_dir() {
         bail!(
-            "{}: expected an object {{\"state\": [10 numbers]}}",
-            a.init.display()
+            "--out {}: must be the path of a file, not a folder",
+            out.display()
         );
     }
-    let start = parse_vec::<NX>(&v, "state").with_context(|| a.init.display().to_string())?;
-    let mut gait_config = ihmpc_paper::experiments::hopper::GaitConfig::default();
-    a.task.apply(&mut gait_config);
-    gait_config.validate().context("invalid task options")?;
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    ihmpc::io::writable_dir(parent).with_context(|| format!("--out {}", out.display()))?;
+    let (gait, fit) = hp::offline(&config.gait).context("offline stages failed")?;
+    SavedOffline::new(&config, &gait, &fit)
+        .save(out)
+        .with_context(|| format!("--out {}", out.display()))?;
+    let brief = json!({
+        "out": out.display().to_string(),
+        "format": format!("{}-{}", hp::OFFLINE_FORMAT_NAME, hp::OFFLINE_FORMAT_VERSION),
+        "cycle": {"mean_speed": gait.summary.mean_speed, "average_cost": gait.summary.average_cost,
+                  "period_steps": gait.cycle.len(), "target_speed": gait.cost.target_speed,
+                  "speed_calibrated": gait.speed_calibrated},
+        "seconds": {"cycle": gait.seconds, "value": fit.backward_seconds + fit.least_squares_seconds},
+    });
+    println!("{}", serde_json::to_string_pretty(&brief)?);
+    Ok(())
+}
+
+fn run_one(a: &RunArgs) -> Result<()> {
+    use ihmpc_paper::experiments::hopper_pipeline::{self as hp, SavedOffline};
+    use ihmpc_paper::experiments::hopper_trials::{self, Controller, Criterion, Offline};
+    use rayon::prelude::*;
+    let starts = read_starts(&a.init)?;
+    let where_ = |line: usize| {
+        if starts.many {
+            format!("{} line {line}", a.init.display())
+        } else {
+            a.init.display().to_string()
+        }
+    };
+    let gait_config = gait_config(&a.task)?;
     let steps = hopper_trials::run_steps("--seconds", a.seconds, gait_config.hopper.time_step)?;
     check_horizon(a.horizon)?;
     check_gif_stride(a.gif_stride)?;
@@ -665,14 +810,44 @@ fn run_one(a: &RunArgs) -> Result<()> {
             gait_config.hopper.time_step
         );
     }
-    plant
-        .check_state(&start, "state")
-        .with_context(|| a.init.display().to_string())?;
-    ihmpc::io::writable_dir(&a.out).context("--out")?;
-    let (gait, fit) = hp::offline(&gait_config).context("offline stages failed")?;
+    for (line, x) in &starts.states {
+        plant.check_state(x, "state").with_context(|| where_(*line))?;
+    }
+    let saved = match &a.offline {
+        None => None,
+        Some(p) => {
+            let s = SavedOffline::load(p).context("--offline")?;
+            s.check_made_for(&gait_config).with_context(|| {
+                format!(
+                    "--offline {}: made for other settings than this run's (give `hopper offline` the same --target-speed, --gait-speed and --torque-limit)",
+                    p.display()
+                )
+            })?;
+            Some(s)
+        }
+    };
     let controller = match a.controller {
         ControllerArg::Ihmpc => Controller::Ihmpc,
         ControllerArg::Mpc => Controller::Mpc,
+    };
+    let settings = json!({
+        "init": a.init.display().to_string(),
+        "starts": starts.states.len(),
+        "offline": a.offline.as_ref().map(|p| p.display().to_string()),
+        "controller": controller,
+        "horizon": a.horizon,
+        "seconds": a.seconds,
+        "restart_every_step": !a.no_restarts,
+        "figures": !a.no_figures,
+        "gif_stride": a.gif_stride,
+        "gait": gait_config,
+        "plant": plant.config(),
+    });
+    let run = super::new_run().with_settings(&settings)?;
+    let dir = ihmpc::io::RunDir::begin(&a.out, &run, &RUN_OUTPUTS).context("--out")?;
+    let (gait, fit) = match saved {
+        Some(s) => s.into_stages().context("--offline")?,
+        None => hp::offline(&gait_config).context("offline stages failed")?,
     };
     let off = Offline {
         gait: &gait,
@@ -680,37 +855,75 @@ fn run_one(a: &RunArgs) -> Result<()> {
         restart_every_step: !a.no_restarts,
     };
     let criterion = Criterion::for_gait(&gait);
-    let (run, outcome) = off.trial(&plant, controller, a.horizon, &start, steps, &[], &criterion)?;
-    let traj =
-        Trajectory::new(plant.time_step(), &run.states, Some(&run.controls)).with_config(plant.config());
-    ihmpc::io::write_json(&a.out.join("trajectory.json"), &traj)?;
-    let report = json!({
-        "success": outcome.success,
-        "mean_speed": outcome.mean_speed,
-        "outcome": outcome,
-        "criterion": criterion,
-        "controller": format!("{:?}", a.controller).to_lowercase(),
-        "horizon": a.horizon,
-        "restart_every_step": !a.no_restarts,
-        "torque_limit": plant.config().torque_limit,
-        "target_speed": gait.cost.target_speed,
-        "gait_speed": gait_config.gait_speed,
-        "speed_calibrated": gait.speed_calibrated,
-        "seconds": a.seconds,
-        "cycle_mean_speed": gait.summary.mean_speed,
-    });
-    ihmpc::io::write_json(&a.out.join("outcome.json"), &report)?;
-    if !a.no_figures {
-        ihmpc_paper::plot::hopper::draw_trajectory(
-            &plant,
-            &run.states,
-            plant.time_step(),
-            &a.out,
-            8,
-            a.gif_stride,
-        )?;
-    }
-    println!("{}", serde_json::to_string_pretty(&report)?);
+    // One start: its run into `folder`, and its report.
+    let one = |x: &Vector<NX>, folder: &Path| -> Result<serde_json::Value> {
+        let (r, outcome) = off.trial(&plant, controller, a.horizon, x, steps, &[], &criterion)?;
+        let traj =
+            Trajectory::new(plant.time_step(), &r.states, Some(&r.controls)).with_config(plant.config());
+        ihmpc::io::write_json(&folder.join("trajectory.json"), &traj)?;
+        if !a.no_figures {
+            ihmpc_paper::plot::hopper::draw_trajectory(
+                &plant,
+                &r.states,
+                plant.time_step(),
+                folder,
+                8,
+                a.gif_stride,
+            )?;
+        }
+        Ok(json!({
+            "success": outcome.success,
+            "mean_speed": outcome.mean_speed,
+            "outcome": outcome,
+            "criterion": criterion,
+            "controller": controller,
+            "horizon": a.horizon,
+            "restart_every_step": !a.no_restarts,
+            "torque_limit": plant.config().torque_limit,
+            "target_speed": gait.cost.target_speed,
+            "gait_speed": gait_config.gait_speed,
+            "speed_calibrated": gait.speed_calibrated,
+            "seconds": a.seconds,
+            "cycle_mean_speed": gait.summary.mean_speed,
+        }))
+    };
+    let run_json = serde_json::to_value(&run)?;
+    let printed = if starts.many {
+        // Each start in its own folder, in parallel; the order and the bytes do not depend on
+        // the number of threads.
+        let reports = starts
+            .states
+            .par_iter()
+            .enumerate()
+            .map(|(k, (line, x))| {
+                let folder = dir.path().join(format!("start-{k:05}"));
+                let mut report = one(x, &folder).with_context(|| where_(*line))?;
+                report["start"] = json!(k);
+                report["line"] = json!(line);
+                let mut file = report.clone();
+                file["run"] = run_json.clone();
+                ihmpc::io::write_json(&folder.join("outcome.json"), &file)?;
+                Ok(report)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let successes = reports.iter().filter(|r| r["success"] == true).count();
+        let summary = json!({
+            "run": run_json,
+            "starts": reports.len(),
+            "successes": successes,
+            "success_rate": successes as f64 / reports.len() as f64,
+            "outcomes": reports,
+        });
+        ihmpc::io::write_json(&dir.path().join("summary.json"), &summary)?;
+        summary
+    } else {
+        let mut report = one(&starts.states[0].1, dir.path())?;
+        report["run"] = run_json;
+        ihmpc::io::write_json(&dir.path().join("outcome.json"), &report)?;
+        report
+    };
+    dir.finish().context("--out")?;
+    println!("{}", serde_json::to_string_pretty(&printed)?);
     Ok(())
 }
 

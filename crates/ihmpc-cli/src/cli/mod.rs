@@ -6,9 +6,21 @@ mod bench;
 mod hopper;
 mod point2d;
 
+/// The program's version: `git describe --always --dirty` of its sources when built, or the
+/// crate version where git or the checkout was missing (recorded as `run.version`).
+pub const VERSION: &str = env!("IHMPC_VERSION");
+
+/// A new run of this program (fresh id, [`VERSION`], the command line as given).
+pub(crate) fn new_run() -> ihmpc::io::RunInfo {
+    let command = std::env::args_os()
+        .map(|a| a.to_string_lossy().into_owned())
+        .collect();
+    ihmpc::io::RunInfo::new(VERSION, command)
+}
+
 /// Infinite-horizon model predictive control for periodic tasks with contacts.
 #[derive(Parser, Debug)]
-#[command(name = "ihmpc", version, about, long_about = None)]
+#[command(name = "ihmpc", version = VERSION, about, long_about = None)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,7 +32,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// The 2D problem of §VII-A: MDP ground truth, limit cycle and policy maps (Fig. 3).
     Point2d(point2d::Point2dArgs),
-    /// The planar hopper (paper §VII-B): model, step, bench, draw.
+    /// The planar hopper (paper §VII-B): model, step, draw, run, offline, live; with `--out DIR`
+    /// alone, the whole experiment.
     Hopper(hopper::HopperArgs),
 }
 

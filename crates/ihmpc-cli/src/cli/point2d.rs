@@ -8,7 +8,8 @@ use std::path::PathBuf;
 /// Options of `ihmpc point2d`.
 #[derive(Args, Debug)]
 pub struct Point2dArgs {
-    /// Output folder (summary.json, policies.json, policy.png, policy.svg).
+    /// Output folder (summary.json, policies.json, policy.png, policy.svg, run.json); replaced
+    /// whole at the end of the run, left as it was if the run fails.
     #[arg(long)]
     out: PathBuf,
     /// Grid nodes per axis of the MDP and of the policy maps.
@@ -79,7 +80,7 @@ pub fn run_point2d(args: Point2dArgs) -> anyhow::Result<()> {
     config.period_steps = args.period;
     config.progress = !args.quiet;
     config.validate().context("invalid options")?;
-    let summary = run(&config, &args.out).context("point2d experiment failed")?;
+    let summary = run(&config, &args.out, &super::new_run()).context("point2d experiment failed")?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     println!("wrote {}", args.out.display());
     Ok(())

@@ -16,15 +16,22 @@
 //! Outputs in the folder: `summary.json` ([`Summary`]), `recovery.json` (every start and its
 //! [`Outcome`]), and one folder per drawn run (`cycle/`, `steady/`, `recovery/`,
 //! `model_error/`, `plain_mpc/`) with `trajectory.json`, `outcome.json` (runs only),
-//! `filmstrip.png`, `filmstrip.svg` and `animation.gif`.
+//! `filmstrip.png`, `filmstrip.svg` and `animation.gif`; and `run.json`, the manifest of the
+//! run ([`ihmpc::io::RunManifest`]). The folder is one run, whole: it is built beside the
+//! target and swapped in at the end ([`ihmpc::io::RunDir`]).
+//!
+//! The offline stages alone ([`offline`]) can be saved and read back to the last bit
+//! ([`SavedOffline`], the file of `ihmpc hopper offline`).
 
 use super::hopper::{self as stages, GaitConfig, GaitStage, GaitSummary, ValueStage};
 use super::hopper_trials::{
     Controller, Criterion, Offline, Outcome, PushSchedule, RecoveryStart, StartDistribution, StartKind,
     Tally, check_trials, recovery_starts, run_steps,
 };
-use crate::systems::hopper::{Hopper, HopperConfig, Integrator, NU, NX, Trajectory};
+use crate::systems::hopper::{Hopper, HopperConfig, HopperCost, Integrator, NU, NX, Trajectory};
+use ihmpc::cycle::{CycleReport, LimitCycle, Ring};
 use ihmpc::error::{Error, Result};
+use ihmpc::io::{RunDir, RunInfo};
 use ihmpc::model::Const;
 use ihmpc::model::Vector;
 use ihmpc::value::{FitReport, ValueModel};
@@ -570,6 +577,10 @@ pub struct PlainMpcSummary {
 /// `DIR/summary.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
+    /// The run: its id (shared with the folder's `run.json`), the program's version, the
+    /// command line and the settings.
+    #[serde(default)]
+    pub run: RunInfo,
     /// The limit cycle.
     pub cycle: CycleSummary,
     /// The value fits.
@@ -643,10 +654,288 @@ pub fn offline(gait: &GaitConfig) -> Result<(GaitStage, ValueStage)> {
     Ok((g, v))
 }
 
-/// Run the whole pipeline and write its outputs into `out`.
-pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
+/// The name of the format of a saved offline stage ([`SavedOffline`]); its `format` field is
+/// `<name>-<version>`, `ihmpc-hopper-offline-1` for [`OFFLINE_FORMAT_VERSION`] 1.
+pub const OFFLINE_FORMAT_NAME: &str = "ihmpc-hopper-offline";
+
+/// The version of the format of a saved offline stage that this build writes and reads.
+pub const OFFLINE_FORMAT_VERSION: u32 = 1;
+
+/// The task cost's scalars, as saved.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SavedCost {
+    target_speed: f64,
+    target_height: f64,
+    w_speed: f64,
+    w_height: f64,
+    w_control: f64,
+}
+
+/// The offline stages ([`offline`]: the limit cycle and the value models) with the settings and
+/// the model they were made for, as a JSON file that reads back to the last bit: the file of
+/// `ihmpc hopper offline --out FILE` and of the Python package's `Offline.save`.
+///
+/// Its `format` is `ihmpc-hopper-offline-<version>` ([`OFFLINE_FORMAT_NAME`],
+/// [`OFFLINE_FORMAT_VERSION`]); `settings` are the complete pipeline settings (of which
+/// `gait` made the stages) and `model` the planner's model of the cycle. A file of another
+/// format or version, with unknown or missing fields, or whose cycle and value models do not
+/// fit together, is refused with the field named; [`SavedOffline::check_made_for`] refuses
+/// one made for other gait settings.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SavedOffline {
+    format: String,
+    settings: PipelineConfig,
+    model: HopperConfig,
+    cost: SavedCost,
+    calibration: Vec<[f64; 2]>,
+    speed_calibrated: Option<bool>,
+    initial: Ring<NX>,
+    cycle: LimitCycle<Const<NX>, Const<NU>>,
+    fixed_speed_cycle: LimitCycle<Const<NX>, Const<NU>>,
+    fixed_speed_summary: GaitSummary,
+    report: CycleReport,
+    summary: GaitSummary,
+    seconds: f64,
+    value: ValueModel<Const<NX>, Const<NU>>,
+    backward: FitReport,
+    least_squares: FitReport,
+    backward_seconds: f64,
+    least_squares_seconds: f64,
+}
+
+impl SavedOffline {
+    /// The stages `gait` and `fit`, made with `settings` (`gait` of [`offline`]`(&settings.gait)`).
+    pub fn new(settings: &PipelineConfig, gait: &GaitStage, fit: &ValueStage) -> Self {
+        SavedOffline {
+            format: format!("{OFFLINE_FORMAT_NAME}-{OFFLINE_FORMAT_VERSION}"),
+            settings: settings.clone(),
+            model: gait.hopper.config().clone(),
+            cost: SavedCost {
+                target_speed: gait.cost.target_speed,
+                target_height: gait.cost.target_height,
+                w_speed: gait.cost.w_speed,
+                w_height: gait.cost.w_height,
+                w_control: gait.cost.w_control,
+            },
+            calibration: gait.calibration.clone(),
+            speed_calibrated: gait.speed_calibrated,
+            initial: gait.initial.clone(),
+            cycle: gait.cycle.clone(),
+            fixed_speed_cycle: gait.fixed_speed_cycle.clone(),
+            fixed_speed_summary: gait.fixed_speed_summary.clone(),
+            report: gait.report.clone(),
+            summary: gait.summary.clone(),
+            seconds: gait.seconds,
+            value: fit.value.clone(),
+            backward: fit.backward.clone(),
+            least_squares: fit.least_squares.clone(),
+            backward_seconds: fit.backward_seconds,
+            least_squares_seconds: fit.least_squares_seconds,
+        }
+    }
+
+    /// The settings the stages were made with.
+    pub fn settings(&self) -> &PipelineConfig {
+        &self.settings
+    }
+
+    /// Read a saved offline stage from JSON text, checking its format and version first, then
+    /// every field, then that the cycle and the value models fit together.
+    pub fn from_json(text: &str) -> Result<Self> {
+        let value: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| Error::invalid("offline", format!("invalid JSON: {e}")))?;
+        let format = value.get("format").and_then(|f| f.as_str()).ok_or_else(|| {
+            Error::invalid(
+                "format",
+                format!(
+                    "missing: not a saved offline stage ({OFFLINE_FORMAT_NAME}-{OFFLINE_FORMAT_VERSION})"
+                ),
+            )
+        })?;
+        let version = format
+            .strip_prefix(OFFLINE_FORMAT_NAME)
+            .and_then(|v| v.strip_prefix('-'))
+            .ok_or_else(|| {
+                Error::invalid(
+                    "format",
+                    format!("{format:?} is not a saved offline stage ({OFFLINE_FORMAT_NAME}-<version>)"),
+                )
+            })?;
+        if version.parse::<u32>().ok() != Some(OFFLINE_FORMAT_VERSION) {
+            return Err(Error::invalid(
+                "format",
+                format!(
+                    "version {version:?} of {OFFLINE_FORMAT_NAME} is not known to this build, which reads version {OFFLINE_FORMAT_VERSION}"
+                ),
+            ));
+        }
+        let saved: SavedOffline =
+            serde_json::from_value(value).map_err(|e| Error::invalid("offline", e.to_string()))?;
+        saved.settings.validate()?;
+        let n = saved.cycle.len();
+        let v = &saved.value;
+        let lengths = [
+            saved.cycle.controls.len(),
+            v.len(),
+            v.controls.len(),
+            v.v.len(),
+            v.vx.len(),
+            v.vxx.len(),
+            v.gains.len(),
+        ];
+        if n == 0 || lengths.iter().any(|&l| l != n) {
+            return Err(Error::invalid(
+                "cycle",
+                "the cycle's states and controls and the value models must have one entry per point",
+            ));
+        }
+        if v.invariant.iter().chain(&v.periodic).any(|&i| i >= NX) {
+            return Err(Error::invalid(
+                "value",
+                format!("the invariant and periodic coordinates must be below {NX}"),
+            ));
+        }
+        let own = HopperConfig {
+            sigma: saved.model.sigma,
+            ..saved.settings.gait.hopper.clone()
+        };
+        if own != saved.model {
+            return Err(Error::invalid(
+                "model",
+                "is not the model of the settings (`settings.gait.hopper`, its contact smoothing aside)",
+            ));
+        }
+        Ok(saved)
+    }
+
+    /// Read a saved offline stage from `path` ([`SavedOffline::from_json`]); errors name the
+    /// path.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = ihmpc::io::read_to_string(path)?;
+        Self::from_json(&text).map_err(|e| match e {
+            Error::InvalidInput { field, reason } => {
+                Error::invalid(format!("{}: {field}", path.display()), reason)
+            }
+            other => other,
+        })
+    }
+
+    /// Write the file atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        ihmpc::io::write_json(path, self)
+    }
+
+    /// An error naming the first setting in which `gait` differs from the gait settings the
+    /// stages were made with (`gait.target_speed`, `gait.hopper.torque_limit`, ...), so that
+    /// a run with the file gives what the same run without it would.
+    pub fn check_made_for(&self, gait: &GaitConfig) -> Result<()> {
+        let to_value =
+            |g: &GaitConfig| serde_json::to_value(g).map_err(|e| Error::invalid("gait", e.to_string()));
+        match first_difference(&to_value(&self.settings.gait)?, &to_value(gait)?, "gait") {
+            None => Ok(()),
+            Some((path, made, wanted)) => Err(Error::invalid(
+                path,
+                format!("the offline stage was made with {made}, this run asks for {wanted}"),
+            )),
+        }
+    }
+
+    /// The stages: the gait (model, cost, cycle) and the value models.
+    pub fn into_stages(self) -> Result<(GaitStage, ValueStage)> {
+        let hopper = Hopper::new(self.model)?;
+        let cost = HopperCost {
+            hopper: hopper.clone(),
+            target_speed: self.cost.target_speed,
+            target_height: self.cost.target_height,
+            w_speed: self.cost.w_speed,
+            w_height: self.cost.w_height,
+            w_control: self.cost.w_control,
+        };
+        Ok((
+            GaitStage {
+                hopper,
+                cost,
+                calibration: self.calibration,
+                speed_calibrated: self.speed_calibrated,
+                initial: self.initial,
+                cycle: self.cycle,
+                fixed_speed_cycle: self.fixed_speed_cycle,
+                fixed_speed_summary: self.fixed_speed_summary,
+                report: self.report,
+                summary: self.summary,
+                seconds: self.seconds,
+            },
+            ValueStage {
+                value: self.value,
+                backward: self.backward,
+                least_squares: self.least_squares,
+                backward_seconds: self.backward_seconds,
+                least_squares_seconds: self.least_squares_seconds,
+            },
+        ))
+    }
+}
+
+/// The first place (a path like `gait.hopper.sigma`, `gait.lambdas[2]`) where `a` and `b`
+/// differ, with the two values there.
+fn first_difference(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    path: &str,
+) -> Option<(String, String, String)> {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter().find_map(|k| {
+                let null = Value::Null;
+                first_difference(
+                    x.get(k).unwrap_or(&null),
+                    y.get(k).unwrap_or(&null),
+                    &format!("{path}.{k}"),
+                )
+            })
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+            .iter()
+            .zip(y)
+            .enumerate()
+            .find_map(|(i, (p, q))| first_difference(p, q, &format!("{path}[{i}]"))),
+        _ if a == b => None,
+        _ => Some((path.to_string(), a.to_string(), b.to_string())),
+    }
+}
+
+/// The names at the top of a pipeline's folder (besides `run.json`).
+pub const OUTPUTS: [&str; 7] = [
+    "summary.json",
+    "recovery.json",
+    "cycle",
+    "steady",
+    "recovery",
+    "model_error",
+    "plain_mpc",
+];
+
+/// Run the whole pipeline as `run` (its id, version and command; the settings are recorded
+/// from `config`) and write its outputs into the folder `out`, which afterwards holds this run
+/// alone, whole ([`RunDir`]), or, if the run fails or is interrupted, what it held before.
+/// The settings and `out` are checked before any work.
+pub fn run(config: &PipelineConfig, out: &Path, run: &RunInfo) -> Result<Summary> {
     config.validate()?;
-    ihmpc::io::writable_dir(out)?;
+    let run = run.with_settings(config)?;
+    let dir = RunDir::begin(out, &run, &OUTPUTS)?;
+    let summary = run_into(config, dir.path(), run)?;
+    dir.finish()?;
+    Ok(summary)
+}
+
+/// The pipeline's stages, written into the folder `out`.
+fn run_into(config: &PipelineConfig, out: &Path, run: RunInfo) -> Result<Summary> {
     let total = Instant::now();
     let mut seconds = BTreeMap::new();
     let bar = |len: usize, msg: &str| super::progress_bar(config.progress, len as u64, msg);
@@ -1054,6 +1343,7 @@ pub fn run(config: &PipelineConfig, out: &Path) -> Result<Summary> {
     seconds.insert("total".into(), total.elapsed().as_secs_f64());
 
     let summary = Summary {
+        run,
         cycle: CycleSummary {
             mean_speed: gait.summary.mean_speed,
             average_cost: gait.summary.average_cost,
@@ -1173,6 +1463,36 @@ mod tests {
             PipelineConfig::default()
         );
         assert_eq!(PipelineConfig::from_json("{\"seed\": 7}").unwrap().seed, 7);
+    }
+
+    #[test]
+    fn a_saved_offline_stage_of_another_format_or_version_is_refused() {
+        for (text, what) in [
+            ("[]", "missing"),
+            ("{}", "missing"),
+            ("{", "invalid JSON"),
+            (r#"{"format": "ihmpc-hopper-offline-2"}"#, "version \"2\""),
+            (r#"{"format": "ihmpc-hopper-offline-x"}"#, "version \"x\""),
+            (r#"{"format": "something-1"}"#, "not a saved offline stage"),
+            (r#"{"format": "ihmpc-hopper-offline-1"}"#, "missing field"),
+        ] {
+            let e = SavedOffline::from_json(text).unwrap_err().to_string();
+            assert!(e.contains(what), "{text}: expected `{what}` in {e}");
+        }
+        let value = |g: &GaitConfig| serde_json::to_value(g).unwrap();
+        let a = GaitConfig::default();
+        assert_eq!(first_difference(&value(&a), &value(&a), "gait"), None);
+        let mut b = a.clone();
+        b.hopper.torque_limit = crate::systems::hopper::TorqueLimit::parse("100").unwrap();
+        b.lambdas.push(1.0);
+        let (path, _, wanted) = first_difference(&value(&a), &value(&b), "gait").unwrap();
+        assert_eq!(
+            (path.as_str(), wanted.as_str()),
+            ("gait.hopper.torque_limit", "100.0")
+        );
+        b.hopper = a.hopper.clone();
+        let (path, _, _) = first_difference(&value(&a), &value(&b), "gait").unwrap();
+        assert_eq!(path, "gait.lambdas");
     }
 
     #[test]

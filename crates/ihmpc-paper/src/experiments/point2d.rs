@@ -10,7 +10,11 @@
 //! Outputs of [`run`] in the output folder:
 //! - `summary.json`: [`Summary`];
 //! - `policies.json`: [`PolicyFile`], every policy map on the grid;
-//! - `policy.png`, `policy.svg`: the figure ([`crate::plot::policy`]).
+//! - `policy.png`, `policy.svg`: the figure ([`crate::plot::policy`]);
+//! - `run.json`: the run's manifest ([`ihmpc::io::RunManifest`]).
+//!
+//! The folder is one run, whole: it is built beside the target and swapped in at the end
+//! ([`ihmpc::io::RunDir`]).
 
 use crate::mdp::{self, CycleDistance, Grid2, MdpCycle, MdpSettings, MdpSolution};
 use crate::plot::policy::{CycleOverlay, draw_policy_panels};
@@ -19,6 +23,7 @@ use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::cycle::{self, CycleOptions, LimitCycle, Ring};
 use ihmpc::ddp::{ControlLimits, DdpOptions};
 use ihmpc::error::{Error, Result};
+use ihmpc::io::{RunDir, RunInfo};
 use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, Vector};
 use ihmpc::value::{self, FitReport, ValueFitOptions, ValueModel};
@@ -564,6 +569,10 @@ pub struct ValueSummary {
 /// `summary.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
+    /// The run: its id (shared with the folder's `run.json`), the program's version, the
+    /// command line and the settings.
+    #[serde(default)]
+    pub run: RunInfo,
     /// The problem solved.
     pub problem: Point2d,
     /// MDP ground truth.
@@ -606,10 +615,23 @@ pub struct PolicyFile {
     pub optimised_cycle: Vec<[f64; 2]>,
 }
 
-/// Run every available stage and write the outputs to `out`. Returns the summary.
-///
-pub fn run(config: &Point2dConfig, out: &Path) -> Result<Summary> {
+/// The names at the top of the experiment's folder (besides `run.json`).
+pub const OUTPUTS: [&str; 4] = ["summary.json", "policies.json", "policy.png", "policy.svg"];
+
+/// Run every available stage as `run` (its id, version and command; the settings are recorded
+/// from `config`) and write the outputs into the folder `out`, which afterwards holds this run
+/// alone, whole ([`RunDir`]), or, if the run fails or is interrupted, what it held before.
+/// The settings and `out` are checked before any work. Returns the summary.
+pub fn run(config: &Point2dConfig, out: &Path, run: &RunInfo) -> Result<Summary> {
     config.validate()?;
+    let run = run.with_settings(config)?;
+    let dir = RunDir::begin(out, &run, &OUTPUTS)?;
+    let summary = run_into(config, dir.path(), run)?;
+    dir.finish()?;
+    Ok(summary)
+}
+
+fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary> {
     let t0 = Instant::now();
     let mut seconds = BTreeMap::new();
     let mdp_stage = run_mdp(config)?;
@@ -728,6 +750,7 @@ pub fn run(config: &Point2dConfig, out: &Path) -> Result<Summary> {
 
     let settings = config.mdp_settings();
     let summary = Summary {
+        run,
         problem: config.problem,
         mdp: MdpSummary {
             average_cost: sol.average_cost,
