@@ -182,20 +182,14 @@ fn runtime_sized_hopper_mpc_gives_the_fixed_size_bits() {
 fn runtime_sized_cycle_and_value_fit_match_the_fixed_size_path() {
     use ihmpc::cycle::{self, CycleOptions, Ring};
     use ihmpc::value::{self, ValueFitOptions};
-    use ihmpc_paper::experiments::point2d::Point2dConfig;
+    use ihmpc_paper::experiments::point2d::{self, Point2dConfig};
     let config = Point2dConfig::default();
     let p = &config.problem;
     let n = config.period_steps;
-    let circle: Vec<Vector<2>> = (0..n)
-        .map(|i| {
-            let a = std::f64::consts::TAU * i as f64 / n as f64;
-            Vector::<2>::new(a.cos(), -a.sin())
-        })
-        .collect();
-    let (fixed, _) =
-        cycle::optimize(p, p, &Ring::periodic(circle.clone()), &CycleOptions::default()).unwrap();
+    let circle = point2d::initial_ring(n);
+    let (fixed, _) = cycle::optimize(p, p, &circle, &CycleOptions::default()).unwrap();
     let rp = RuntimeSized::<_, 2, 1>::new(*p);
-    let ring = Ring::periodic(circle.iter().map(dynamic).collect());
+    let ring = Ring::periodic(circle.states.iter().map(dynamic).collect());
     let (runtime, report) = cycle::optimize(&rp, &rp, &ring, &CycleOptions::new(Dyn(2))).unwrap();
     assert!(report.stop != cycle::StopReason::NonFinite);
     assert_eq!(runtime.len(), fixed.len());

@@ -209,21 +209,27 @@ pub struct CycleStage {
     pub seconds: f64,
 }
 
+/// The ring the cycle optimisation starts from: the unit circle travelled once (clockwise) in
+/// `n` steps.
+pub fn initial_ring(n: usize) -> Ring<Const<2>> {
+    Ring::periodic(
+        (0..n)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / n as f64;
+                Vector::<2>::new(a.cos(), -a.sin())
+            })
+            .collect(),
+    )
+}
+
 /// Stage 2: the optimal `N`-step limit cycle by the penalty method of §III-B
 /// ([`ihmpc::cycle::optimize`]), started from the unit circle travelled once per period.
 pub fn run_cycle(config: &Point2dConfig) -> Result<(LimitCycle<Const<2>, Const<1>>, CycleStage)> {
     let t = Instant::now();
-    let n = config.period_steps;
-    let circle: Vec<Vector<2>> = (0..n)
-        .map(|i| {
-            let a = std::f64::consts::TAU * i as f64 / n as f64;
-            Vector::<2>::new(a.cos(), -a.sin())
-        })
-        .collect();
     let (cycle, report) = cycle::optimize(
         &config.problem,
         &config.problem,
-        &Ring::periodic(circle),
+        &initial_ring(config.period_steps),
         &CycleOptions::default(),
     )?;
     if !cycle.max_dynamics_residual.is_finite() || cycle.max_dynamics_residual > 1e-6 {
