@@ -140,10 +140,7 @@ fn value_fits(
     Ok(())
 }
 
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[((v.len() - 1) as f64 * q).round() as usize]
-}
+use ihmpc::controller::closed_loop::quantile;
 
 fn main() -> anyhow::Result<()> {
     let horizons: Vec<usize> = match std::env::args().nth(1) {
@@ -302,19 +299,19 @@ fn main() -> anyhow::Result<()> {
         println!(
             "  disagreeing states {disagree}; of them DDP local minima (the MDP rollout plans better) {locals}"
         );
-        let mut loss: Vec<f64> = (0..grid.len())
+        let loss: Vec<f64> = (0..grid.len())
             .map(|k| {
                 let x = grid.node(k);
                 (q(&x, rows[k].0) - q(&x, sol.policy[k])).max(0.0)
             })
             .collect();
-        let mut rel: Vec<f64> = (0..grid.len()).map(|k| loss[k] / sol.value[k].max(1.0)).collect();
+        let rel: Vec<f64> = (0..grid.len()).map(|k| loss[k] / sol.value[k].max(1.0)).collect();
         println!(
             "  Q-loss of its control: 99th percentile {:.2e}, max {:.2e}; relative to max(V, 1): 99th percentile {:.2e}, max {:.2e}",
-            quantile(&mut loss, 0.99),
-            quantile(&mut loss, 1.0),
-            quantile(&mut rel, 0.99),
-            quantile(&mut rel, 1.0)
+            quantile(&loss, 0.99),
+            quantile(&loss, 1.0),
+            quantile(&rel, 0.99),
+            quantile(&rel, 1.0)
         );
         let continuation = |x: &Vector<2>, u0: f64| {
             let (mut x, mut j) = (*x, 0.0);

@@ -283,8 +283,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let gif = out.join("custom_system.gif");
     draw(&gif, &plant, &record.states)?;
 
-    let mut plan_ms: Vec<f64> = record.plan_seconds.iter().map(|t| 1e3 * t).collect();
-    plan_ms.sort_by(f64::total_cmp);
+    let plan_ms: Vec<f64> = record.plan_seconds.iter().map(|t| 1e3 * t).collect();
     let report = serde_json::json!({
         "system": "cart-pole pumping its pole around at one turn per second (hinge friction 0.02 N m s)",
         "state_dimension": 4,
@@ -314,8 +313,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "max_cart_offset": outcome.max_cart,
             "final_distance_to_cycle": distance_to_cycle(&cycle.states, record.states.last().expect("a state")),
             "diverged_at": record.diverged_at,
-            "plan_ms_median": plan_ms[plan_ms.len() / 2],
-            "plan_ms_max": plan_ms[plan_ms.len() - 1],
+            "plan_ms_median": closed_loop::quantile(&plan_ms, 0.5),
+            "plan_ms_max": closed_loop::quantile(&plan_ms, 1.0),
             "plant_pole_mass": plant.pole_mass,
             "model_pole_mass": model.pole_mass,
         },

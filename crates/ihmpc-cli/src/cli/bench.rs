@@ -177,10 +177,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
 }
 
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i]
-}
+use ihmpc::controller::closed_loop::quantile;
 
 fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json::Value> {
     match a.problem {

@@ -450,8 +450,7 @@ fn median_per_call(mut f: impl FnMut(), a: &HopperBenchArgs) -> (f64, f64, f64) 
         }
         per.push(t0.elapsed().as_secs_f64() / a.block.max(1) as f64);
     }
-    per.sort_by(f64::total_cmp);
-    let q = |p: f64| per[((per.len() - 1) as f64 * p).round() as usize];
+    let q = |p: f64| ihmpc::controller::closed_loop::quantile(&per, p);
     (q(0.5), q(0.1), q(0.9))
 }
 

@@ -342,15 +342,6 @@ pub struct Outcome {
     pub max_contact_energy_gain: f64,
 }
 
-fn median(values: &[f64]) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Judge `run` on `plant` (its centre of mass and clearance) with `cost` (the task cost on the
 /// plant) against `criterion`; `value` gives the distance to the cycle.
 pub fn judge(
@@ -435,7 +426,7 @@ pub fn judge(
         average_cost: mean(&costs),
         average_cost_window: mean(&costs[from.min(costs.len())..]),
         cycle_distance_window: dist,
-        median_plan_seconds: median(&run.plan_seconds),
+        median_plan_seconds: ihmpc::controller::closed_loop::quantile(&run.plan_seconds, 0.5),
         max_plan_seconds: run.plan_seconds.iter().copied().fold(0.0, f64::max),
         mean_iterations: run.iterations.iter().sum::<usize>() as f64 / run.iterations.len().max(1) as f64,
         max_iterations: run.iterations.iter().copied().max().unwrap_or(0),

@@ -169,10 +169,32 @@ where
     Ok(rec)
 }
 
+/// The `q`-quantile (`0 <= q <= 1`) of `values` by the nearest rank, `sorted[round((n - 1) q)]`
+/// (the median for `q = 0.5`: the upper middle of an even count); NaN when `values` is empty.
+/// Summaries of plan times ([`Record::plan_seconds`]) and of benchmarks use it.
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() || q.is_nan() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::{Const, Vector};
+
+    #[test]
+    fn quantile_takes_the_nearest_rank() {
+        assert_eq!(quantile(&[3.0, 1.0, 2.0], 0.5), 2.0);
+        assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0], 0.5), 3.0);
+        assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0], 0.0), 1.0);
+        assert_eq!(quantile(&[4.0, 1.0, 3.0, 2.0], 1.0), 4.0);
+        assert_eq!(quantile(&(0..11).map(f64::from).collect::<Vec<_>>(), 0.9), 9.0);
+        assert!(quantile(&[], 0.5).is_nan());
+    }
 
     /// A planner that always asks `u = -x` and fails every third call.
     struct Gain(usize);
