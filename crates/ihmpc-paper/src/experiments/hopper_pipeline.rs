@@ -25,8 +25,8 @@
 
 use super::hopper::{self as stages, GaitConfig, GaitStage, GaitSummary, ValueStage};
 use super::hopper_trials::{
-    Controller, Criterion, Offline, Outcome, PushSchedule, RecoveryStart, StartDistribution, StartKind,
-    Tally, check_trials, recovery_starts, run_steps,
+    Controller, Criterion, Offline, Outcome, Push, PushSchedule, RecoveryStart, Run, StartDistribution,
+    StartKind, Tally, check_trials, recovery_starts, run_steps,
 };
 use crate::systems::hopper::{Hopper, HopperConfig, HopperCost, Integrator, NU, NX, Trajectory};
 use ihmpc::cycle::{CycleReport, LimitCycle, Ring};
@@ -937,411 +937,22 @@ pub fn run(config: &PipelineConfig, out: &Path, run: &RunInfo) -> Result<Summary
 /// The pipeline's stages, written into the folder `out`.
 fn run_into(config: &PipelineConfig, out: &Path, run: RunInfo) -> Result<Summary> {
     let total = Instant::now();
-    let mut seconds = BTreeMap::new();
-    let bar = |len: usize, msg: &str| super::progress_bar(config.progress, len as u64, msg);
-
-    let pb = bar(1, "limit cycle, value fit");
+    let pb = super::progress_bar(config.progress, 1, "limit cycle, value fit");
     let (gait, fit) = offline(&config.gait)?;
     pb.inc(1);
     pb.finish();
-    seconds.insert("cycle".into(), gait.seconds);
-    seconds.insert("value".into(), fit.backward_seconds + fit.least_squares_seconds);
-    let h = gait.hopper.time_step();
-    let off = config.offline(&gait, &fit.value);
-    let criterion = Criterion::for_gait(&gait);
-    let ihmpc = Controller::Ihmpc;
-    let plant = config.plant.plant(gait.hopper.config())?;
-
-    // Steady hopping, on this thread alone (its planning times are the benchmark).
-    let t = Instant::now();
-    let (steady_run, steady) = off.trial(
-        &plant,
-        ihmpc,
-        config.horizon,
-        &gait.cycle.states[0],
-        run_steps("steady_seconds", config.steady_seconds, h)?,
-        &[],
-        &criterion,
-    )?;
-    seconds.insert("steady".into(), t.elapsed().as_secs_f64());
-
-    // Recovery.
-    let t = Instant::now();
-    let starts = recovery_starts(
-        &gait.hopper,
-        &gait.cycle.states,
-        &config.starts,
-        config.recovery_trials,
-        config.seed,
-    )?;
-    let start_states: Vec<Vector<NX>> = starts.iter().map(RecoveryStart::vector).collect();
-    let rec_steps = run_steps("recovery_seconds", config.recovery_seconds, h)?;
-    let pb = bar(starts.len(), "recovery (IHMPC)");
-    let rec = off.trials(
-        &plant,
-        ihmpc,
-        config.horizon,
-        &start_states,
-        &[],
-        rec_steps,
-        &criterion,
-        &|| pb.inc(1),
-    )?;
-    pb.finish();
-    seconds.insert("recovery".into(), t.elapsed().as_secs_f64());
-    let mut recovery = recovery_summary(&starts, &rec, config, &criterion);
-    let mut other_outcomes = Vec::new();
-    for &hz in &config.recovery_horizons {
-        let t = Instant::now();
-        let pb = bar(starts.len(), &format!("recovery (IHMPC, horizon {hz})"));
-        let o = off.trials(
-            &plant,
-            ihmpc,
-            hz,
-            &start_states,
-            &[],
-            rec_steps,
-            &criterion,
-            &|| pb.inc(1),
-        )?;
-        pb.finish();
-        seconds.insert(format!("recovery_h{hz}"), t.elapsed().as_secs_f64());
-        let r = recovery_summary(&starts, &o, config, &criterion);
-        recovery.other_horizons.insert(
-            hz.to_string(),
-            RecoveryAtHorizon {
-                all: Tally::of(&o),
-                by_kind: r.by_kind,
-                failures: r.failures,
-                plan_seconds_median: r.plan_seconds_median,
-            },
-        );
-        other_outcomes.push((hz, o));
-    }
-    #[derive(Serialize)]
-    struct RecoveryFile<'a> {
-        criterion: &'a Criterion,
-        horizons: Vec<usize>,
-        /// Per start: the start, then its outcome at each horizon of `horizons`.
-        trials: Vec<(&'a RecoveryStart, Vec<&'a Outcome>)>,
-    }
-    let mut horizons = vec![config.horizon];
-    horizons.extend(other_outcomes.iter().map(|(h, _)| *h));
-    ihmpc::io::write_json(
-        &out.join("recovery.json"),
-        &RecoveryFile {
-            criterion: &criterion,
-            horizons,
-            trials: starts
-                .iter()
-                .enumerate()
-                .map(|(i, s)| {
-                    let mut v = vec![&rec[i]];
-                    v.extend(other_outcomes.iter().map(|(_, o)| &o[i]));
-                    (s, v)
-                })
-                .collect(),
-        },
-    )?;
-
-    // Pushes.
-    let t = Instant::now();
-    let pushes = config.pushes.draw(config.push_trials, h, config.seed)?;
-    let push_starts = vec![gait.cycle.states[0]; config.push_trials];
-    let pb = bar(config.push_trials, "pushes (IHMPC)");
-    let pushed = off.trials(
-        &plant,
-        ihmpc,
-        config.horizon,
-        &push_starts,
-        &pushes,
-        run_steps("push_seconds", config.push_seconds, h)?,
-        &criterion,
-        &|| pb.inc(1),
-    )?;
-    pb.finish();
-    seconds.insert("pushes".into(), t.elapsed().as_secs_f64());
-
-    // Model error.
-    let t = Instant::now();
-    let plant_with_top = |length: f64| -> Result<Hopper> {
-        let mut cfg = plant.config().clone();
-        cfg.top_length = Some(length);
-        Hopper::new(cfg)
-    };
-    let long = plant_with_top(config.model_error_top_length)?;
-    let me_criterion = Criterion::for_model_error(&gait);
-    let k = config.model_error_trials.min(start_states.len());
-    let pb = bar(
-        1 + k * (1 + config.model_error_sweep.len()),
-        "model error (IHMPC)",
-    );
-    let (long_run, long_outcome) = off.trial(
-        &long,
-        ihmpc,
-        config.horizon,
-        &gait.cycle.states[0],
-        run_steps("model_error_seconds", config.model_error_seconds, h)?,
-        &[],
-        &me_criterion,
-    )?;
-    let long_strict = criterion.rejudge(&long_outcome)?;
-    pb.inc(1);
-    // The first `k` recovery starts on a plant.
-    let recover_on = |plant: &Hopper| {
-        off.trials(
-            plant,
-            ihmpc,
-            config.horizon,
-            &start_states[..k],
-            &[],
-            rec_steps,
-            &me_criterion,
-            &|| pb.inc(1),
-        )
-    };
-    let long_rec = recover_on(&long)?;
-    let mut top_sweep = Vec::with_capacity(config.model_error_sweep.len());
-    let mut sweep_outcomes = Vec::new();
-    for &length in &config.model_error_sweep {
-        let outcomes = recover_on(&plant_with_top(length)?)?;
-        sweep_outcomes.extend(outcomes.iter().cloned());
-        top_sweep.push(ModelErrorRow {
-            top_length: length,
-            recovery: Tally::of(&outcomes),
-            recovery_strict: Tally::rejudged(&outcomes, &criterion)?,
-        });
-    }
-    pb.finish();
-    seconds.insert("model_error".into(), t.elapsed().as_secs_f64());
-
-    // Plain MPC, and IHMPC on the backward-integration models.
-    let t = Instant::now();
-    let kc = config.comparison_trials.min(start_states.len());
-    let comparison = &start_states[..kc];
-    let pb = bar(
-        (config.plain_mpc_horizons.len() + 1) * (kc + 1) + kc,
-        "plain MPC sweep",
-    );
-    let mut sweep = Vec::new();
-    // The sweep always holds IHMPC's own horizon (the comparison at equal horizon).
-    let mut horizons = config.plain_mpc_horizons.clone();
-    if !horizons.contains(&config.horizon) {
-        horizons.insert(0, config.horizon);
-    }
-    let mut mpc_outcomes = Vec::new();
-    for &hz in &horizons {
-        let (_, from_cycle) = off.trial(
-            &plant,
-            Controller::Mpc,
-            hz,
-            &gait.cycle.states[0],
-            rec_steps,
-            &[],
-            &criterion,
-        )?;
-        pb.inc(1);
-        let r = off.trials(
-            &plant,
-            Controller::Mpc,
-            hz,
-            comparison,
-            &[],
-            rec_steps,
-            &criterion,
-            &|| pb.inc(1),
-        )?;
-        mpc_outcomes.push(from_cycle.clone());
-        mpc_outcomes.extend(r.iter().cloned());
-        sweep.push(PlainMpcRow {
-            horizon: hz,
-            plan_seconds_median: from_cycle.median_plan_seconds,
-            from_cycle,
-            recovery: Tally::of(&r),
-        });
-    }
-    let (bi_value, _) = ihmpc::value::backward_integration(
-        &gait.hopper,
-        &gait.cost,
-        &gait.cycle,
-        &stages::value_options(false),
-    )?;
-    let bi_off = Offline {
-        gait: &gait,
-        value: &bi_value,
-        restart_every_step: config.restart_every_step,
-    };
-    let bi = Tally::of(&bi_off.trials(
-        &plant,
-        ihmpc,
-        config.horizon,
-        comparison,
-        &[],
-        rec_steps,
-        &criterion,
-        &|| pb.inc(1),
-    )?);
-    pb.finish();
-    seconds.insert("plain_mpc".into(), t.elapsed().as_secs_f64());
-    let same = |hz: usize| sweep.iter().find(|r| r.horizon == hz);
-    let rate = |row: &PlainMpcRow| {
-        (row.recovery.successes + row.from_cycle.success as usize) as f64 / (row.recovery.trials + 1) as f64
-    };
-    let ihmpc_same = (Tally::of(&rec[..kc]).successes + steady.success as usize) as f64 / (kc + 1) as f64;
-    let plain = PlainMpcSummary {
-        success_rate: same(config.horizon).map(rate).unwrap_or(0.0),
-        ihmpc_success_rate: ihmpc_same,
-        horizon: config.horizon,
-        shortest_horizon_that_hops: sweep
-            .iter()
-            .filter(|r| r.from_cycle.success && r.recovery.successes == r.recovery.trials)
-            .map(|r| r.horizon)
-            .min(),
-        sweep,
-    };
-
-    // The physics step halved.
-    let convergence = if config.convergence {
-        let t = Instant::now();
-        let fine = PlantSettings {
-            substeps: 2 * config.plant.substeps,
-            ..config.plant.clone()
-        }
-        .plant(gait.hopper.config())?;
-        let pb = bar(starts.len() + 1, "recovery, half the physics step");
-        let (_, fine_steady) = off.trial(
-            &fine,
-            ihmpc,
-            config.horizon,
-            &gait.cycle.states[0],
-            run_steps("steady_seconds", config.steady_seconds, h)?,
-            &[],
-            &criterion,
-        )?;
-        pb.inc(1);
-        let fine_rec = off.trials(
-            &fine,
-            ihmpc,
-            config.horizon,
-            &start_states,
-            &[],
-            rec_steps,
-            &criterion,
-            &|| pb.inc(1),
-        )?;
-        pb.finish();
-        seconds.insert("convergence".into(), t.elapsed().as_secs_f64());
-        let tally = Tally::of(&fine_rec);
-        Some(ConvergenceSummary {
-            substeps: fine.config().substeps,
-            recovery_change_points: 100.0 * (tally.success_rate - recovery.success_rate),
-            recovery: tally,
-            steady_mean_speed: fine_steady.mean_speed_total,
-            steady_speed_relative_change: (fine_steady.mean_speed_total - steady.mean_speed_total)
-                / steady.mean_speed_total.abs().max(1e-12),
-            physics: PhysicsRow::of(fine_rec.iter().chain([&fine_steady])),
-        })
-    } else {
-        None
-    };
-    let mut experiments = BTreeMap::new();
-    experiments.insert("steady".to_string(), PhysicsRow::of([&steady]));
-    experiments.insert("recovery".to_string(), PhysicsRow::of(&rec));
-    experiments.insert("pushes".to_string(), PhysicsRow::of(&pushed));
-    experiments.insert(
-        "model_error".to_string(),
-        PhysicsRow::of(long_rec.iter().chain(&sweep_outcomes).chain([&long_outcome])),
-    );
-    experiments.insert("plain_mpc".to_string(), PhysicsRow::of(&mpc_outcomes));
-    let physics = PhysicsSummary {
-        plant: Stepping::of(&plant),
-        planner: Stepping::of(&gait.hopper),
-        max_ballistic_deviation: experiments
-            .values()
-            .map(|r| r.max_ballistic_deviation)
-            .fold(0.0, f64::max),
-        max_flight_energy_error: experiments
-            .values()
-            .map(|r| r.max_flight_energy_error)
-            .fold(0.0, f64::max),
-        max_contact_energy_gain: experiments
-            .values()
-            .map(|r| r.max_contact_energy_gain)
-            .fold(0.0, f64::max),
-        experiments,
-    };
-
-    // Figures and trajectories of the drawn runs, written in parallel.
-    let t = Instant::now();
-    let mut cycle_states = gait.cycle.states.clone();
-    cycle_states.extend(gait.cycle.states.iter().map(|x| x + gait.cycle.shift));
-    // The recovery example: the first upside-down start that recovered (else the first one).
-    let pick = starts
-        .iter()
-        .zip(&rec)
-        .position(|(s, o)| s.kind == StartKind::UpsideDown && o.success)
-        .unwrap_or(0);
-    let (rec_run, rec_outcome) = off.trial(
-        &plant,
-        ihmpc,
-        config.horizon,
-        &start_states[pick],
-        rec_steps,
-        &[],
-        &criterion,
-    )?;
-    let (mpc_run, mpc_outcome) = off.trial(
-        &plant,
-        Controller::Mpc,
-        config.horizon,
-        &gait.cycle.states[0],
-        rec_steps,
-        &[],
-        &criterion,
-    )?;
-    let jobs: Vec<DrawJob<'_>> = vec![
-        ("cycle", &gait.hopper, &cycle_states, None, None),
-        (
-            "steady",
-            &plant,
-            &steady_run.states,
-            Some(&steady_run.controls),
-            Some(&steady),
-        ),
-        (
-            "recovery",
-            &plant,
-            &rec_run.states,
-            Some(&rec_run.controls),
-            Some(&rec_outcome),
-        ),
-        (
-            "model_error",
-            &long,
-            &long_run.states,
-            Some(&long_run.controls),
-            Some(&long_outcome),
-        ),
-        (
-            "plain_mpc",
-            &plant,
-            &mpc_run.states,
-            Some(&mpc_run.controls),
-            Some(&mpc_outcome),
-        ),
-    ];
-    let pb = bar(jobs.len(), "trajectories and figures");
-    jobs.par_iter()
-        .map(|(name, plant, states, controls, outcome)| {
-            let r = write_run(&out.join(name), plant, states, *controls, *outcome, config);
-            pb.inc(1);
-            r
-        })
-        .collect::<Result<Vec<()>>>()?;
-    pb.finish();
-    seconds.insert("figures".into(), t.elapsed().as_secs_f64());
+    let mut p = Pipeline::new(config, &gait, &fit)?;
+    let (steady_run, steady) = p.steady()?;
+    let (recovery, rec) = p.recovery(out)?;
+    let pushed = p.pushes()?;
+    let me = p.model_error()?;
+    let (plain_mpc, bi, mpc_outcomes) = p.plain_mpc(&rec, &steady)?;
+    let convergence = p.convergence(&steady, recovery.success_rate)?;
+    let physics = p.physics(&steady, &rec, &pushed, &me, &mpc_outcomes);
+    p.figures(out, &steady_run, &steady, &rec, &me)?;
+    let mut seconds = p.seconds;
     seconds.insert("total".into(), total.elapsed().as_secs_f64());
-
+    let h = p.h;
     let summary = Summary {
         run,
         cycle: CycleSummary {
@@ -1379,16 +990,16 @@ fn run_into(config: &PipelineConfig, out: &Path, run: RunInfo) -> Result<Summary
         pushes: Tally::of(&pushed),
         model_error: ModelErrorSummary {
             top_length: config.model_error_top_length,
-            success: long_outcome.success,
-            strict_success: long_strict.success,
-            mean_speed: long_outcome.mean_speed_total,
-            outcome: long_outcome,
-            criterion: me_criterion,
-            recovery: Tally::of(&long_rec),
-            recovery_strict: Tally::rejudged(&long_rec, &criterion)?,
-            sweep: top_sweep,
+            success: me.long_outcome.success,
+            strict_success: me.long_strict.success,
+            mean_speed: me.long_outcome.mean_speed_total,
+            outcome: me.long_outcome,
+            criterion: me.criterion,
+            recovery: Tally::of(&me.long_rec),
+            recovery_strict: Tally::rejudged(&me.long_rec, &p.criterion)?,
+            sweep: me.top_sweep,
         },
-        plain_mpc: plain,
+        plain_mpc,
         physics,
         convergence,
         seconds,
@@ -1396,6 +1007,539 @@ fn run_into(config: &PipelineConfig, out: &Path, run: RunInfo) -> Result<Summary
     };
     ihmpc::io::write_json(&out.join("summary.json"), &summary)?;
     Ok(summary)
+}
+
+/// The online stages of the pipeline, one method each, over what they share: the offline
+/// stages, the plant, the criterion, the recovery starts, and the stages' wall-clock seconds.
+struct Pipeline<'a> {
+    config: &'a PipelineConfig,
+    gait: &'a GaitStage,
+    off: Offline<'a>,
+    plant: Hopper,
+    criterion: Criterion,
+    h: f64,
+    starts: Vec<RecoveryStart>,
+    start_states: Vec<Vector<NX>>,
+    rec_steps: usize,
+    seconds: BTreeMap<String, f64>,
+}
+
+/// What the model-error stage gives.
+struct ModelErrorStage {
+    long: Hopper,
+    criterion: Criterion,
+    long_run: Run,
+    long_outcome: Outcome,
+    long_strict: Outcome,
+    long_rec: Vec<Outcome>,
+    top_sweep: Vec<ModelErrorRow>,
+    sweep_outcomes: Vec<Outcome>,
+}
+
+impl<'a> Pipeline<'a> {
+    fn new(config: &'a PipelineConfig, gait: &'a GaitStage, fit: &'a ValueStage) -> Result<Self> {
+        let h = gait.hopper.time_step();
+        let starts = recovery_starts(
+            &gait.hopper,
+            &gait.cycle.states,
+            &config.starts,
+            config.recovery_trials,
+            config.seed,
+        )?;
+        let mut seconds = BTreeMap::new();
+        seconds.insert("cycle".into(), gait.seconds);
+        seconds.insert("value".into(), fit.backward_seconds + fit.least_squares_seconds);
+        Ok(Pipeline {
+            config,
+            gait,
+            off: config.offline(gait, &fit.value),
+            plant: config.plant.plant(gait.hopper.config())?,
+            criterion: Criterion::for_gait(gait),
+            h,
+            start_states: starts.iter().map(RecoveryStart::vector).collect(),
+            starts,
+            rec_steps: run_steps("recovery_seconds", config.recovery_seconds, h)?,
+            seconds,
+        })
+    }
+
+    fn bar(&self, len: usize, msg: &str) -> indicatif::ProgressBar {
+        super::progress_bar(self.config.progress, len as u64, msg)
+    }
+
+    /// [`Offline::trials`] counting on the progress bar `pb`.
+    #[allow(clippy::too_many_arguments)]
+    fn trials(
+        &self,
+        plant: &Hopper,
+        controller: Controller,
+        horizon: usize,
+        starts: &[Vector<NX>],
+        pushes: &[Vec<Push>],
+        steps: usize,
+        criterion: &Criterion,
+        pb: &indicatif::ProgressBar,
+    ) -> Result<Vec<Outcome>> {
+        self.off.trials(
+            plant,
+            controller,
+            horizon,
+            starts,
+            pushes,
+            steps,
+            criterion,
+            &|| pb.inc(1),
+        )
+    }
+
+    /// Steady hopping from the cycle, on this thread alone (its planning times are the
+    /// benchmark).
+    fn steady(&mut self) -> Result<(Run, Outcome)> {
+        let t = Instant::now();
+        let steps = run_steps("steady_seconds", self.config.steady_seconds, self.h)?;
+        let r = self.off.trial(
+            &self.plant,
+            Controller::Ihmpc,
+            self.config.horizon,
+            &self.gait.cycle.states[0],
+            steps,
+            &[],
+            &self.criterion,
+        )?;
+        self.seconds.insert("steady".into(), t.elapsed().as_secs_f64());
+        Ok(r)
+    }
+
+    /// Recovery from the seeded starts at IHMPC's horizon and at the other horizons asked
+    /// for; writes `recovery.json`.
+    fn recovery(&mut self, out: &Path) -> Result<(RecoverySummary, Vec<Outcome>)> {
+        let (config, ihmpc) = (self.config, Controller::Ihmpc);
+        let t = Instant::now();
+        let pb = self.bar(self.starts.len(), "recovery (IHMPC)");
+        let rec = self.trials(
+            &self.plant,
+            ihmpc,
+            config.horizon,
+            &self.start_states,
+            &[],
+            self.rec_steps,
+            &self.criterion,
+            &pb,
+        )?;
+        pb.finish();
+        self.seconds.insert("recovery".into(), t.elapsed().as_secs_f64());
+        let mut recovery = recovery_summary(&self.starts, &rec, config, &self.criterion);
+        let mut other_outcomes = Vec::new();
+        for &hz in &config.recovery_horizons {
+            let t = Instant::now();
+            let pb = self.bar(self.starts.len(), &format!("recovery (IHMPC, horizon {hz})"));
+            let o = self.trials(
+                &self.plant,
+                ihmpc,
+                hz,
+                &self.start_states,
+                &[],
+                self.rec_steps,
+                &self.criterion,
+                &pb,
+            )?;
+            pb.finish();
+            self.seconds
+                .insert(format!("recovery_h{hz}"), t.elapsed().as_secs_f64());
+            let r = recovery_summary(&self.starts, &o, config, &self.criterion);
+            recovery.other_horizons.insert(
+                hz.to_string(),
+                RecoveryAtHorizon {
+                    all: Tally::of(&o),
+                    by_kind: r.by_kind,
+                    failures: r.failures,
+                    plan_seconds_median: r.plan_seconds_median,
+                },
+            );
+            other_outcomes.push((hz, o));
+        }
+        #[derive(Serialize)]
+        struct RecoveryFile<'a> {
+            criterion: &'a Criterion,
+            horizons: Vec<usize>,
+            /// Per start: the start, then its outcome at each horizon of `horizons`.
+            trials: Vec<(&'a RecoveryStart, Vec<&'a Outcome>)>,
+        }
+        let mut horizons = vec![config.horizon];
+        horizons.extend(other_outcomes.iter().map(|(h, _)| *h));
+        ihmpc::io::write_json(
+            &out.join("recovery.json"),
+            &RecoveryFile {
+                criterion: &self.criterion,
+                horizons,
+                trials: self
+                    .starts
+                    .iter()
+                    .enumerate()
+                    .map(|(i, s)| {
+                        let mut v = vec![&rec[i]];
+                        v.extend(other_outcomes.iter().map(|(_, o)| &o[i]));
+                        (s, v)
+                    })
+                    .collect(),
+            },
+        )?;
+        Ok((recovery, rec))
+    }
+
+    /// Random pushes during steady hopping.
+    fn pushes(&mut self) -> Result<Vec<Outcome>> {
+        let config = self.config;
+        let t = Instant::now();
+        let pushes = config.pushes.draw(config.push_trials, self.h, config.seed)?;
+        let push_starts = vec![self.gait.cycle.states[0]; config.push_trials];
+        let pb = self.bar(config.push_trials, "pushes (IHMPC)");
+        let steps = run_steps("push_seconds", config.push_seconds, self.h)?;
+        let pushed = self.trials(
+            &self.plant,
+            Controller::Ihmpc,
+            config.horizon,
+            &push_starts,
+            &pushes,
+            steps,
+            &self.criterion,
+            &pb,
+        )?;
+        pb.finish();
+        self.seconds.insert("pushes".into(), t.elapsed().as_secs_f64());
+        Ok(pushed)
+    }
+
+    /// Model error: the plant's top segment lengthened, the planner on the nominal model;
+    /// steady hopping, the first recovery starts, and the sweep of lengths.
+    fn model_error(&mut self) -> Result<ModelErrorStage> {
+        let (config, ihmpc) = (self.config, Controller::Ihmpc);
+        let t = Instant::now();
+        let plant_with_top = |length: f64| -> Result<Hopper> {
+            let mut cfg = self.plant.config().clone();
+            cfg.top_length = Some(length);
+            Hopper::new(cfg)
+        };
+        let long = plant_with_top(config.model_error_top_length)?;
+        let me_criterion = Criterion::for_model_error(self.gait);
+        let k = config.model_error_trials.min(self.start_states.len());
+        let pb = self.bar(
+            1 + k * (1 + config.model_error_sweep.len()),
+            "model error (IHMPC)",
+        );
+        let steps = run_steps("model_error_seconds", config.model_error_seconds, self.h)?;
+        let (long_run, long_outcome) = self.off.trial(
+            &long,
+            ihmpc,
+            config.horizon,
+            &self.gait.cycle.states[0],
+            steps,
+            &[],
+            &me_criterion,
+        )?;
+        let long_strict = self.criterion.rejudge(&long_outcome)?;
+        pb.inc(1);
+        // The first `k` recovery starts on a plant.
+        let recover_on = |plant: &Hopper| {
+            self.trials(
+                plant,
+                ihmpc,
+                config.horizon,
+                &self.start_states[..k],
+                &[],
+                self.rec_steps,
+                &me_criterion,
+                &pb,
+            )
+        };
+        let long_rec = recover_on(&long)?;
+        let mut top_sweep = Vec::with_capacity(config.model_error_sweep.len());
+        let mut sweep_outcomes = Vec::new();
+        for &length in &config.model_error_sweep {
+            let outcomes = recover_on(&plant_with_top(length)?)?;
+            sweep_outcomes.extend(outcomes.iter().cloned());
+            top_sweep.push(ModelErrorRow {
+                top_length: length,
+                recovery: Tally::of(&outcomes),
+                recovery_strict: Tally::rejudged(&outcomes, &self.criterion)?,
+            });
+        }
+        pb.finish();
+        self.seconds
+            .insert("model_error".into(), t.elapsed().as_secs_f64());
+        Ok(ModelErrorStage {
+            long,
+            criterion: me_criterion,
+            long_run,
+            long_outcome,
+            long_strict,
+            long_rec,
+            top_sweep,
+            sweep_outcomes,
+        })
+    }
+
+    /// Plain MPC (§IV) over a sweep of horizons, and IHMPC on the backward-integration models,
+    /// on the first comparison starts; the outcomes of every plain-MPC run.
+    fn plain_mpc(
+        &mut self,
+        rec: &[Outcome],
+        steady: &Outcome,
+    ) -> Result<(PlainMpcSummary, Tally, Vec<Outcome>)> {
+        let config = self.config;
+        let t = Instant::now();
+        let kc = config.comparison_trials.min(self.start_states.len());
+        let comparison = &self.start_states[..kc];
+        let pb = self.bar(
+            (config.plain_mpc_horizons.len() + 1) * (kc + 1) + kc,
+            "plain MPC sweep",
+        );
+        let mut sweep = Vec::new();
+        // The sweep always holds IHMPC's own horizon (the comparison at equal horizon).
+        let mut horizons = config.plain_mpc_horizons.clone();
+        if !horizons.contains(&config.horizon) {
+            horizons.insert(0, config.horizon);
+        }
+        let mut mpc_outcomes = Vec::new();
+        for &hz in &horizons {
+            let (_, from_cycle) = self.off.trial(
+                &self.plant,
+                Controller::Mpc,
+                hz,
+                &self.gait.cycle.states[0],
+                self.rec_steps,
+                &[],
+                &self.criterion,
+            )?;
+            pb.inc(1);
+            let r = self.trials(
+                &self.plant,
+                Controller::Mpc,
+                hz,
+                comparison,
+                &[],
+                self.rec_steps,
+                &self.criterion,
+                &pb,
+            )?;
+            mpc_outcomes.push(from_cycle.clone());
+            mpc_outcomes.extend(r.iter().cloned());
+            sweep.push(PlainMpcRow {
+                horizon: hz,
+                plan_seconds_median: from_cycle.median_plan_seconds,
+                from_cycle,
+                recovery: Tally::of(&r),
+            });
+        }
+        let gait = self.gait;
+        let (bi_value, _) = ihmpc::value::backward_integration(
+            &gait.hopper,
+            &gait.cost,
+            &gait.cycle,
+            &stages::value_options(false),
+        )?;
+        let bi_off = Offline {
+            gait,
+            value: &bi_value,
+            restart_every_step: config.restart_every_step,
+        };
+        let bi = Tally::of(&bi_off.trials(
+            &self.plant,
+            Controller::Ihmpc,
+            config.horizon,
+            comparison,
+            &[],
+            self.rec_steps,
+            &self.criterion,
+            &|| pb.inc(1),
+        )?);
+        pb.finish();
+        self.seconds.insert("plain_mpc".into(), t.elapsed().as_secs_f64());
+        let same = |hz: usize| sweep.iter().find(|r| r.horizon == hz);
+        let rate = |row: &PlainMpcRow| {
+            (row.recovery.successes + row.from_cycle.success as usize) as f64
+                / (row.recovery.trials + 1) as f64
+        };
+        let ihmpc_same = (Tally::of(&rec[..kc]).successes + steady.success as usize) as f64 / (kc + 1) as f64;
+        let plain = PlainMpcSummary {
+            success_rate: same(config.horizon).map(rate).unwrap_or(0.0),
+            ihmpc_success_rate: ihmpc_same,
+            horizon: config.horizon,
+            shortest_horizon_that_hops: sweep
+                .iter()
+                .filter(|r| r.from_cycle.success && r.recovery.successes == r.recovery.trials)
+                .map(|r| r.horizon)
+                .min(),
+            sweep,
+        };
+        Ok((plain, bi, mpc_outcomes))
+    }
+
+    /// The physics step halved: steady hopping and recovery again on the finer plant.
+    fn convergence(&mut self, steady: &Outcome, recovery_rate: f64) -> Result<Option<ConvergenceSummary>> {
+        let config = self.config;
+        if !config.convergence {
+            return Ok(None);
+        }
+        let t = Instant::now();
+        let fine = PlantSettings {
+            substeps: 2 * config.plant.substeps,
+            ..config.plant.clone()
+        }
+        .plant(self.gait.hopper.config())?;
+        let pb = self.bar(self.starts.len() + 1, "recovery, half the physics step");
+        let steps = run_steps("steady_seconds", config.steady_seconds, self.h)?;
+        let (_, fine_steady) = self.off.trial(
+            &fine,
+            Controller::Ihmpc,
+            config.horizon,
+            &self.gait.cycle.states[0],
+            steps,
+            &[],
+            &self.criterion,
+        )?;
+        pb.inc(1);
+        let fine_rec = self.trials(
+            &fine,
+            Controller::Ihmpc,
+            config.horizon,
+            &self.start_states,
+            &[],
+            self.rec_steps,
+            &self.criterion,
+            &pb,
+        )?;
+        pb.finish();
+        self.seconds
+            .insert("convergence".into(), t.elapsed().as_secs_f64());
+        let tally = Tally::of(&fine_rec);
+        Ok(Some(ConvergenceSummary {
+            substeps: fine.config().substeps,
+            recovery_change_points: 100.0 * (tally.success_rate - recovery_rate),
+            recovery: tally,
+            steady_mean_speed: fine_steady.mean_speed_total,
+            steady_speed_relative_change: (fine_steady.mean_speed_total - steady.mean_speed_total)
+                / steady.mean_speed_total.abs().max(1e-12),
+            physics: PhysicsRow::of(fine_rec.iter().chain([&fine_steady])),
+        }))
+    }
+
+    /// The physics checks of every experiment's runs, and their worst values.
+    fn physics(
+        &self,
+        steady: &Outcome,
+        rec: &[Outcome],
+        pushed: &[Outcome],
+        me: &ModelErrorStage,
+        mpc_outcomes: &[Outcome],
+    ) -> PhysicsSummary {
+        let mut experiments = BTreeMap::new();
+        experiments.insert("steady".to_string(), PhysicsRow::of([steady]));
+        experiments.insert("recovery".to_string(), PhysicsRow::of(rec));
+        experiments.insert("pushes".to_string(), PhysicsRow::of(pushed));
+        experiments.insert(
+            "model_error".to_string(),
+            PhysicsRow::of(
+                me.long_rec
+                    .iter()
+                    .chain(&me.sweep_outcomes)
+                    .chain([&me.long_outcome]),
+            ),
+        );
+        experiments.insert("plain_mpc".to_string(), PhysicsRow::of(mpc_outcomes));
+        let worst = |f: fn(&PhysicsRow) -> f64| experiments.values().map(f).fold(0.0, f64::max);
+        PhysicsSummary {
+            plant: Stepping::of(&self.plant),
+            planner: Stepping::of(&self.gait.hopper),
+            max_ballistic_deviation: worst(|r| r.max_ballistic_deviation),
+            max_flight_energy_error: worst(|r| r.max_flight_energy_error),
+            max_contact_energy_gain: worst(|r| r.max_contact_energy_gain),
+            experiments,
+        }
+    }
+
+    /// Trajectories and figures of the drawn runs, written in parallel: the cycle, steady
+    /// hopping, a recovery (the first upside-down start that recovered, else the first one),
+    /// the model error, plain MPC from the cycle.
+    fn figures(
+        &mut self,
+        out: &Path,
+        steady_run: &Run,
+        steady: &Outcome,
+        rec: &[Outcome],
+        me: &ModelErrorStage,
+    ) -> Result<()> {
+        let (config, gait) = (self.config, self.gait);
+        let t = Instant::now();
+        let mut cycle_states = gait.cycle.states.clone();
+        cycle_states.extend(gait.cycle.states.iter().map(|x| x + gait.cycle.shift));
+        let pick = self
+            .starts
+            .iter()
+            .zip(rec)
+            .position(|(s, o)| s.kind == StartKind::UpsideDown && o.success)
+            .unwrap_or(0);
+        let (rec_run, rec_outcome) = self.off.trial(
+            &self.plant,
+            Controller::Ihmpc,
+            config.horizon,
+            &self.start_states[pick],
+            self.rec_steps,
+            &[],
+            &self.criterion,
+        )?;
+        let (mpc_run, mpc_outcome) = self.off.trial(
+            &self.plant,
+            Controller::Mpc,
+            config.horizon,
+            &gait.cycle.states[0],
+            self.rec_steps,
+            &[],
+            &self.criterion,
+        )?;
+        let jobs: Vec<DrawJob<'_>> = vec![
+            ("cycle", &gait.hopper, &cycle_states, None, None),
+            (
+                "steady",
+                &self.plant,
+                &steady_run.states,
+                Some(&steady_run.controls),
+                Some(steady),
+            ),
+            (
+                "recovery",
+                &self.plant,
+                &rec_run.states,
+                Some(&rec_run.controls),
+                Some(&rec_outcome),
+            ),
+            (
+                "model_error",
+                &me.long,
+                &me.long_run.states,
+                Some(&me.long_run.controls),
+                Some(&me.long_outcome),
+            ),
+            (
+                "plain_mpc",
+                &self.plant,
+                &mpc_run.states,
+                Some(&mpc_run.controls),
+                Some(&mpc_outcome),
+            ),
+        ];
+        let pb = self.bar(jobs.len(), "trajectories and figures");
+        jobs.par_iter()
+            .map(|(name, plant, states, controls, outcome)| {
+                let r = write_run(&out.join(name), plant, states, *controls, *outcome, config);
+                pb.inc(1);
+                r
+            })
+            .collect::<Result<Vec<()>>>()?;
+        pb.finish();
+        self.seconds.insert("figures".into(), t.elapsed().as_secs_f64());
+        Ok(())
+    }
 }
 
 fn recovery_summary(
