@@ -644,9 +644,7 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
         // Release the shift under the cost with target `v`, always from the fixed-speed cycle,
         // so that each result depends on `v` only.
         let release = |hopper: &mut Hopper, v: f64, spent: f64| {
-            let free = CycleOptions {
-                closure: Closure::Free(vec![HORIZONTAL]),
-                lambdas: config.release_lambdas.clone(),
+            let budget = CycleOptions {
                 max_seconds: config.max_seconds.map(|s| (s - spent).max(1e-3)),
                 ..opts.clone()
             };
@@ -654,13 +652,13 @@ pub fn optimize_gait(config: &GaitConfig) -> Result<GaitStage> {
                 target_speed: v,
                 ..base_cost.clone()
             };
-            cycle::optimize_with(
+            cycle::release_shift(
                 hopper,
                 &c,
-                &fixed_speed_cycle.ring(),
-                Some(&fixed_speed_cycle.controls),
-                &free,
-                |_, _| true,
+                &fixed_speed_cycle,
+                &[HORIZONTAL],
+                &config.release_lambdas,
+                &budget,
             )
         };
         let speed_of = |c: &LimitCycle<Const<NX>, Const<NU>>| c.shift[HORIZONTAL] / (c.len() as f64 * h);

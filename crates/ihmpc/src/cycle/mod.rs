@@ -569,6 +569,41 @@ where
     ))
 }
 
+/// The second half of the fixed-then-free closure continuation: from a cycle optimised with
+/// its shift held fixed ([`Closure::Fixed`], where the penalty continuation converges most
+/// easily, for example a gait at a prescribed stride), optimise again with the shift released
+/// along the coordinates `free` ([`Closure::Free`]), warm-started from that cycle's states and
+/// controls, with the penalty weights `lambdas` (the released problem starts near a solution, so
+/// a short continuation of large weights suffices) and the rest of `options`. The hopper's gait
+/// stage uses it to let the hopping speed settle where the cost puts it.
+pub fn release_shift<D, C, X: Dim, U: Dim>(
+    dynamics: &mut D,
+    cost: &C,
+    fixed: &LimitCycle<X, U>,
+    free: &[usize],
+    lambdas: &[f64],
+    options: &CycleOptions<X, U>,
+) -> Result<(LimitCycle<X, U>, CycleReport)>
+where
+    D: Dynamics<X, U>,
+    C: RunningCost<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
+{
+    let released = CycleOptions {
+        closure: Closure::Free(free.to_vec()),
+        lambdas: lambdas.to_vec(),
+        ..options.clone()
+    };
+    optimize_with(
+        dynamics,
+        cost,
+        &fixed.ring(),
+        Some(&fixed.controls),
+        &released,
+        |_, _| true,
+    )
+}
+
 /// One point of a period sweep.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(bound(
