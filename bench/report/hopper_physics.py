@@ -7,6 +7,8 @@
 
 replaces the text between the `<!-- generated:hopper_physics -->` markers of docs/physics.md;
 with `--check` it only says whether the file already holds what the JSON gives (exit 1 if not).
+The published run's JSON is kept in docs/results/ (hopper-summary.json, bench-hopper.json),
+which CI checks the docs against.
 """
 import json
 import sys
