@@ -691,7 +691,7 @@ pub struct SavedOffline {
     cost: SavedCost,
     calibration: Vec<[f64; 2]>,
     speed_calibrated: Option<bool>,
-    initial: Ring<NX>,
+    initial: Ring<Const<NX>>,
     cycle: LimitCycle<Const<NX>, Const<NU>>,
     fixed_speed_cycle: LimitCycle<Const<NX>, Const<NU>>,
     fixed_speed_summary: GaitSummary,
