@@ -4,19 +4,15 @@
 use crate::convert::{OrPyErr, array1, counts, floats, rows, stack, to_json, to_python, value_error, vector};
 use crate::systems::{Hopper, control, state};
 use ihmpc::controller::Ihmpc;
-use ihmpc::cycle::{CycleReport, LimitCycle, Ring};
-use ihmpc::model::Const;
-use ihmpc::model::RunningCost;
-use ihmpc::value::{FitReport, ValueModel};
-use ihmpc_paper::experiments::hopper::{GaitStage, GaitSummary, ValueStage};
-use ihmpc_paper::experiments::hopper_pipeline::{self as hp, PipelineConfig};
+use ihmpc::model::{Const, RunningCost};
+use ihmpc_paper::experiments::hopper::{GaitStage, ValueStage};
+use ihmpc_paper::experiments::hopper_pipeline::{self as hp, PipelineConfig, SavedOffline};
 use ihmpc_paper::experiments::hopper_trials::{self as trials, Controller, Criterion, MAX_RUN_STEPS, Push};
-use ihmpc_paper::systems::hopper::{self as hop, HopperConfig, HopperCost, NU, NX};
+use ihmpc_paper::systems::hopper::{self as hop, HopperCost, NU, NX};
 use numpy::{PyArray1, PyArray2, PyArray3};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
-use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -78,138 +74,12 @@ pub fn offline(py: Python<'_>, settings: Option<&Bound<'_, PyAny>>) -> PyResult<
     Ok(Offline { config, gait, fit })
 }
 
-/// The task cost's scalars, as saved.
-#[derive(Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SavedCost {
-    target_speed: f64,
-    target_height: f64,
-    w_speed: f64,
-    w_height: f64,
-    w_control: f64,
-}
-
-/// Everything of an [`Offline`], as saved by `Offline.save`.
-#[derive(Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SavedOffline {
-    format: String,
-    settings: PipelineConfig,
-    model: HopperConfig,
-    cost: SavedCost,
-    calibration: Vec<[f64; 2]>,
-    speed_calibrated: Option<bool>,
-    initial: Ring<Const<NX>>,
-    cycle: LimitCycle<Const<NX>, Const<NU>>,
-    fixed_speed_cycle: LimitCycle<Const<NX>, Const<NU>>,
-    fixed_speed_summary: GaitSummary,
-    report: CycleReport,
-    summary: GaitSummary,
-    seconds: f64,
-    value: ValueModel<Const<NX>, Const<NU>>,
-    backward: FitReport,
-    least_squares: FitReport,
-    backward_seconds: f64,
-    least_squares_seconds: f64,
-}
-
-/// The `format` of a saved offline stage.
-const SAVED_FORMAT: &str = "ihmpc-hopper-offline-1";
-
 impl Offline {
-    fn saved(&self) -> SavedOffline {
-        let (g, f) = (&self.gait, &self.fit);
-        SavedOffline {
-            format: SAVED_FORMAT.into(),
-            settings: self.config.clone(),
-            model: g.hopper.config().clone(),
-            cost: SavedCost {
-                target_speed: g.cost.target_speed,
-                target_height: g.cost.target_height,
-                w_speed: g.cost.w_speed,
-                w_height: g.cost.w_height,
-                w_control: g.cost.w_control,
-            },
-            calibration: g.calibration.clone(),
-            speed_calibrated: g.speed_calibrated,
-            initial: g.initial.clone(),
-            cycle: g.cycle.clone(),
-            fixed_speed_cycle: g.fixed_speed_cycle.clone(),
-            fixed_speed_summary: g.fixed_speed_summary.clone(),
-            report: g.report.clone(),
-            summary: g.summary.clone(),
-            seconds: g.seconds,
-            value: f.value.clone(),
-            backward: f.backward.clone(),
-            least_squares: f.least_squares.clone(),
-            backward_seconds: f.backward_seconds,
-            least_squares_seconds: f.least_squares_seconds,
-        }
-    }
-
-    fn from_saved(s: SavedOffline) -> PyResult<Self> {
-        if s.format != SAVED_FORMAT {
-            return Err(value_error(
-                "format",
-                format!("expected {SAVED_FORMAT:?}, got {:?}", s.format),
-            ));
-        }
-        s.settings.validate().py()?;
-        let n = s.cycle.len();
-        let v = &s.value;
-        let lengths = [
-            s.cycle.controls.len(),
-            v.len(),
-            v.controls.len(),
-            v.v.len(),
-            v.vx.len(),
-            v.vxx.len(),
-            v.gains.len(),
-        ];
-        if n == 0 || lengths.iter().any(|&l| l != n) {
-            return Err(value_error(
-                "cycle",
-                "the cycle's states and controls and the value models must have one entry per point",
-            ));
-        }
-        if v.invariant.iter().chain(&v.periodic).any(|&i| i >= NX) {
-            return Err(value_error(
-                "value",
-                format!("the invariant and periodic coordinates must be below {NX}"),
-            ));
-        }
-        let hopper = hop::Hopper::new(s.model).py()?;
-        let cost = HopperCost {
-            hopper: hopper.clone(),
-            target_speed: s.cost.target_speed,
-            target_height: s.cost.target_height,
-            w_speed: s.cost.w_speed,
-            w_height: s.cost.w_height,
-            w_control: s.cost.w_control,
-        };
-        Ok(Offline {
-            config: s.settings,
-            gait: GaitStage {
-                hopper,
-                cost,
-                calibration: s.calibration,
-                speed_calibrated: s.speed_calibrated,
-                initial: s.initial,
-                cycle: s.cycle,
-                fixed_speed_cycle: s.fixed_speed_cycle,
-                fixed_speed_summary: s.fixed_speed_summary,
-                report: s.report,
-                summary: s.summary,
-                seconds: s.seconds,
-            },
-            fit: ValueStage {
-                value: s.value,
-                backward: s.backward,
-                least_squares: s.least_squares,
-                backward_seconds: s.backward_seconds,
-                least_squares_seconds: s.least_squares_seconds,
-            },
-        })
+    /// The stages of a saved offline stage (the file of `ihmpc hopper offline --out FILE`).
+    fn from_saved(saved: SavedOffline) -> PyResult<Self> {
+        let config = saved.settings().clone();
+        let (gait, fit) = saved.into_stages().py()?;
+        Ok(Offline { config, gait, fit })
     }
 
     fn closed_loop_settings(&self, restart_every_step: bool) -> trials::Offline<'_> {
@@ -223,20 +93,34 @@ impl Offline {
 
 #[pymethods]
 impl Offline {
-    /// Read an offline stage (cycle §III-B, value models §VI) written by ``save``.
+    /// Read an offline stage (cycle §III-B, value models §VI) written by ``save`` or by
+    /// ``ihmpc hopper offline --out FILE`` (format ``ihmpc-hopper-offline-1``); a file of another
+    /// format or version, or whose fields do not fit together, is refused naming the field.
     #[staticmethod]
     fn load(path: PathBuf) -> PyResult<Self> {
         let text = ihmpc::io::read_to_string(&path).py()?;
-        let saved: SavedOffline = serde_json::from_str(&text).map_err(|e| {
-            PyValueError::new_err(format!("{}: not a saved offline stage: {e}", path.display()))
-        })?;
+        let saved = SavedOffline::from_json(&text)
+            .map_err(|e| match e {
+                // The file as a whole (not JSON, or not of the format's fields): name the file.
+                ihmpc::error::Error::InvalidInput { field, reason } if field == "offline" => {
+                    ihmpc::error::Error::invalid(
+                        path.display().to_string(),
+                        format!("not a saved offline stage: {reason}"),
+                    )
+                }
+                other => other,
+            })
+            .py()?;
         Self::from_saved(saved)
     }
 
-    /// Write everything (settings, cycle of §III-B, value models of §VI, reports) to a JSON file, atomically;
+    /// Write everything (settings, cycle of §III-B, value models of §VI, reports) to a JSON file, atomically:
+    /// the file of ``ihmpc hopper offline --out FILE`` (``ihmpc hopper run --offline FILE`` takes it);
     /// ``Offline.load(path)`` reads it back to the last bit.
     fn save(&self, path: PathBuf) -> PyResult<()> {
-        ihmpc::io::write_json(&path, &self.saved()).py()
+        SavedOffline::new(&self.config, &self.gait, &self.fit)
+            .save(&path)
+            .py()
     }
 
     /// The complete pipeline settings (§VII-B's experiment) this stage was made with (defaults filled in), a dict

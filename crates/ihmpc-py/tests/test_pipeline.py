@@ -59,6 +59,32 @@ def test_a_saved_stage_loads_back_to_the_last_bit(offline_stage, tmp_path):
         ihmpc.Offline.load(path)
 
 
+def test_a_saved_stage_is_the_command_lines_offline_file(offline_stage, cli, tmp_path):
+    # `Offline.save` writes the file of `ihmpc hopper offline --out FILE`: `hopper run
+    # --offline FILE` takes it (checking it was made for the run's settings) and runs from it
+    # what Python runs from the stage.
+    path = tmp_path / "offline.json"
+    offline_stage.save(path)
+    assert json.loads(path.read_text())["format"] == "ihmpc-hopper-offline-1"
+    init = tmp_path / "init.json"
+    init.write_text(json.dumps({"state": START}))
+    out = tmp_path / "run"
+    subprocess.run(
+        [cli, "hopper", "run", "--init", init, "--offline", path, "--out", out, "--seconds", "0.6", "--no-figures", *CLI_TASK],
+        check=True,
+        capture_output=True,
+    )
+    traj = json.loads((out / "trajectory.json").read_text())
+    run = ihmpc.closed_loop(ihmpc.Planner(ihmpc.Offline.load(path)), offline_stage.plant(), START, 30)
+    np.testing.assert_array_equal(run["states"], np.array(traj["states"]))
+    # A file of another version of the format is refused by name.
+    saved = json.loads(path.read_text())
+    saved["format"] = "ihmpc-hopper-offline-2"
+    path.write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match='^format: version "2" of ihmpc-hopper-offline is not known'):
+        ihmpc.Offline.load(path)
+
+
 def test_the_planner_contract(offline_stage):
     off = offline_stage
     p = ihmpc.Planner(off)
