@@ -2,7 +2,7 @@
 //! the library's errors as Python exceptions whose message names the argument.
 
 use ihmpc::error::Error;
-use ihmpc::model::{Matrix, Vector};
+use ihmpc::model::{Dyn, Matrix, MatrixOf, Vector, VectorOf};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{
     AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn, PyUntypedArrayMethods,
@@ -85,6 +85,46 @@ pub fn array_unchecked(obj: &Bound<'_, PyAny>, name: &str, shape: &[usize]) -> P
 /// row-major order.
 pub fn array_of(obj: &Bound<'_, PyAny>, name: &str, shape: &[usize]) -> PyResult<Vec<f64>> {
     let values = array_unchecked(obj, name, shape)?;
+    check_finite(&values, name, shape)?;
+    Ok(values)
+}
+
+/// The rows of the argument `name`, a 2-D array of `columns` columns and `rows` rows (a range),
+/// every entry finite: `what` describes the rows in the message (`"N"`, `"T"`).
+pub fn array_rows(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    columns: usize,
+    rows: std::ops::RangeInclusive<usize>,
+    what: &str,
+) -> PyResult<Vec<VectorOf<Dyn>>> {
+    let array: PyArrayLikeDyn<'_, f64, AllowTypeChange> = obj
+        .extract()
+        .map_err(|e| PyTypeError::new_err(format!("{name}: expected an array of numbers: {e}")))?;
+    let shape = array.shape().to_vec();
+    if shape.len() != 2 || shape[1] != columns || !rows.contains(&shape[0]) {
+        return Err(value_error(
+            name,
+            format!(
+                "expected shape ({what}, {columns}) with {} <= {what} <= {}, got {}",
+                rows.start(),
+                rows.end(),
+                shape_text(&shape)
+            ),
+        ));
+    }
+    let values: Vec<f64> = array.as_array().iter().copied().collect();
+    check_finite(&values, name, &shape)?;
+    Ok(values
+        .chunks(columns.max(1))
+        .take(shape[0])
+        .map(VectorOf::<Dyn>::from_column_slice)
+        .collect())
+}
+
+/// A `ValueError` naming the first entry of `values` (an array of `shape`, row-major) that is not
+/// finite, as `name[i, j]`.
+fn check_finite(values: &[f64], name: &str, shape: &[usize]) -> PyResult<()> {
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
         let index = if shape.len() == 1 {
             format!("{name}[{i}]")
@@ -102,12 +142,32 @@ pub fn array_of(obj: &Bound<'_, PyAny>, name: &str, shape: &[usize]) -> PyResult
         };
         return Err(value_error(&index, format!("must be finite, got {}", values[i])));
     }
-    Ok(values)
+    Ok(())
 }
 
 /// The argument `name` as a vector of `N` finite numbers.
 pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vector<N>> {
     Ok(Vector::<N>::from_column_slice(&array_of(obj, name, &[N])?))
+}
+
+/// The argument `name` as a runtime-sized vector of `n` finite numbers.
+pub fn vector_dyn(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<VectorOf<Dyn>> {
+    Ok(VectorOf::<Dyn>::from_vec(array_of(obj, name, &[n])?))
+}
+
+/// Runtime-sized vectors, each of `width` entries, as the rows of a 2-D numpy array.
+pub fn rows_dyn<'py>(py: Python<'py>, vs: &[VectorOf<Dyn>], width: usize) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((vs.len(), width), |(i, j)| vs[i][j]).into_pyarray(py)
+}
+
+/// Runtime-sized `rows x columns` matrices stacked along the first axis of a 3-D numpy array.
+pub fn stack_dyn<'py>(
+    py: Python<'py>,
+    ms: &[MatrixOf<Dyn, Dyn>],
+    rows: usize,
+    columns: usize,
+) -> Bound<'py, PyArray3<f64>> {
+    Array3::from_shape_fn((ms.len(), rows, columns), |(k, i, j)| ms[k][(i, j)]).into_pyarray(py)
 }
 
 /// A vector as a 1-D numpy array.

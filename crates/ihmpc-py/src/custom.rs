@@ -1,39 +1,57 @@
 //! Models defined in Python: state and control sizes given at run time, the dynamics and the
-//! costs as Python callables, their derivatives by the library's central differences, solved
-//! by the library's DDP (paper appendix, eqs. 9-14) through its runtime-sized path.
+//! costs as Python callables, their derivatives from optional Python callables or by the
+//! library's central differences, solved by the library's DDP (paper appendix, eqs. 9-14)
+//! through its runtime-sized path. [`PyModel`] is such a model seen as the library's
+//! [`Dynamics`], [`RunningCost`] and [`TerminalCost`], for every stage of the pipeline
+//! (`crate::custom_pipeline`).
 
-use crate::convert::{OrPyErr, array_of, value_error};
+use crate::convert::{OrPyErr, array_rows, array_unchecked, rows_dyn, value_error, vector_dyn};
 use ihmpc::ddp::{Ddp, DdpOptions, MAX_DIMENSION, MAX_HORIZON, WarmStart};
-use ihmpc::model::{Dyn, Dynamics, RunningCost, TerminalCost, VectorOf};
-use numpy::{PyArray1, PyArray2, PyArray3};
+use ihmpc::model::{
+    CostQuadratic, Dyn, Dynamics, Linearization, MatrixOf, RunningCost, TerminalCost, VectorOf, fd,
+};
+use numpy::ndarray::Array3;
+use numpy::{IntoPyArray, PyArray1};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
-use std::sync::Mutex;
+use pyo3::types::{PyDict, PyTuple};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 
 /// A model written in Python (paper eq. 1-2): ``step(x, u) -> x'`` (the dynamics),
 /// ``cost(x, u) -> float`` (the running cost) and optionally ``terminal(x) -> float`` (the
-/// terminal cost, zero when omitted), for states of ``nx`` and controls of ``nu`` entries.
-/// Arrays are passed as 1-D float64 numpy arrays. Derivatives are taken by central
-/// differences of these functions.
+/// terminal cost of :func:`ddp`, zero when omitted), for states of ``nx`` and controls of ``nu``
+/// entries. Arrays are passed as 1-D float64 numpy arrays.
+///
+/// The derivatives (eq. 11) are taken by central differences of these functions, or from
+/// ``jacobians(x, u) -> (fx, fu)`` (shapes ``(nx, nx)``, ``(nx, nu)``) and
+/// ``cost_derivatives(x, u) -> (lx, lu, lxx, luu, lux)`` (shapes ``(nx,)``, ``(nu,)``,
+/// ``(nx, nx)``, ``(nu, nu)``, ``(nu, nx)``) when given. An exception raised by a callable is
+/// raised again, unchanged, by the function that called it; a result of the wrong shape is a
+/// ``ValueError`` naming the callable and the result.
 #[pyclass(frozen, module = "ihmpc._ihmpc")]
 pub struct Model {
-    nx: usize,
-    nu: usize,
+    pub(crate) nx: usize,
+    pub(crate) nu: usize,
     step: Py<PyAny>,
     cost: Py<PyAny>,
     terminal: Option<Py<PyAny>>,
+    jacobians: Option<Py<PyAny>>,
+    cost_derivatives: Option<Py<PyAny>>,
 }
 
 #[pymethods]
 impl Model {
     #[new]
-    #[pyo3(signature = (nx, nu, step, cost, terminal=None))]
+    #[pyo3(signature = (nx, nu, step, cost, terminal=None, jacobians=None, cost_derivatives=None))]
     fn new(
         nx: usize,
         nu: usize,
         step: Bound<'_, PyAny>,
         cost: Bound<'_, PyAny>,
         terminal: Option<Bound<'_, PyAny>>,
+        jacobians: Option<Bound<'_, PyAny>>,
+        cost_derivatives: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         for (name, n) in [("nx", nx), ("nu", nu)] {
             if n == 0 || n > MAX_DIMENSION {
@@ -43,10 +61,18 @@ impl Model {
                 ));
             }
         }
+        let given = |f: &Bound<'_, PyAny>| !f.is_none();
+        let (terminal, jacobians, cost_derivatives) = (
+            terminal.filter(given),
+            jacobians.filter(given),
+            cost_derivatives.filter(given),
+        );
         for (name, f) in [
             ("step", Some(&step)),
             ("cost", Some(&cost)),
             ("terminal", terminal.as_ref()),
+            ("jacobians", jacobians.as_ref()),
+            ("cost_derivatives", cost_derivatives.as_ref()),
         ] {
             if let Some(f) = f
                 && !f.is_callable()
@@ -60,6 +86,8 @@ impl Model {
             step: step.unbind(),
             cost: cost.unbind(),
             terminal: terminal.map(Bound::unbind),
+            jacobians: jacobians.map(Bound::unbind),
+            cost_derivatives: cost_derivatives.map(Bound::unbind),
         })
     }
 
@@ -74,83 +102,276 @@ impl Model {
     fn nu(&self) -> usize {
         self.nu
     }
+
+    /// Whether the dynamics' Jacobians come from ``jacobians`` (otherwise central differences).
+    #[getter]
+    fn has_jacobians(&self) -> bool {
+        self.jacobians.is_some()
+    }
+
+    /// Whether the cost's derivatives come from ``cost_derivatives`` (otherwise central
+    /// differences).
+    #[getter]
+    fn has_cost_derivatives(&self) -> bool {
+        self.cost_derivatives.is_some()
+    }
+
+    fn __repr__(&self) -> String {
+        let source = |given: bool| if given { "given" } else { "central differences" };
+        format!(
+            "Model(nx={}, nu={}, terminal={}, jacobians: {}, cost derivatives: {})",
+            self.nx,
+            self.nu,
+            if self.terminal.is_some() { "given" } else { "zero" },
+            source(self.jacobians.is_some()),
+            source(self.cost_derivatives.is_some()),
+        )
+    }
 }
 
-/// The Python callables seen as the library's model; the first exception a callable raises (or
-/// a result of the wrong shape) is kept and re-raised after the solve, and the call itself
-/// returns NaN so that the solver stops at once.
-struct Callbacks<'a> {
-    model: &'a Model,
+/// What a [`PyModel`] shares among its copies: the Python model and the first error one of its
+/// callables raised.
+struct Shared {
+    model: Py<Model>,
+    failed: AtomicBool,
     error: Mutex<Option<PyErr>>,
 }
 
-impl Callbacks<'_> {
-    fn keep(&self, e: PyErr) {
-        let mut slot = self.error.lock().unwrap_or_else(|p| p.into_inner());
-        if slot.is_none() {
-            *slot = Some(e);
+/// A [`Model`] seen as the library's model (dynamics, running cost, terminal cost). The first
+/// exception a callable raises (or a result of the wrong shape or kind) is kept for
+/// [`PyModel::take_error`]; that call and every later one return NaN without calling Python, so
+/// that the solver stops at once. Copies share the model and the kept error.
+#[derive(Clone)]
+pub struct PyModel {
+    shared: Arc<Shared>,
+}
+
+impl PyModel {
+    /// The model `model`, with no error kept.
+    pub fn new(model: Py<Model>) -> Self {
+        PyModel {
+            shared: Arc::new(Shared {
+                model,
+                failed: AtomicBool::new(false),
+                error: Mutex::new(None),
+            }),
         }
     }
 
-    fn scalar(&self, f: &Py<PyAny>, name: &str, args: &[&VectorOf<Dyn>]) -> f64 {
+    /// The Python model.
+    pub fn model(&self) -> &Model {
+        self.shared.model.get()
+    }
+
+    /// Whether a callable has failed since the last [`PyModel::take_error`].
+    pub fn failed(&self) -> bool {
+        self.shared.failed.load(Ordering::Relaxed)
+    }
+
+    /// The first error since the last call, which clears it: raise it instead of the result of
+    /// the computation that ran into it.
+    pub fn take_error(&self) -> Option<PyErr> {
+        let e = self.lock().take();
+        self.shared.failed.store(false, Ordering::Relaxed);
+        e
+    }
+
+    /// `result`, unless a callable failed on the way: then that callable's error.
+    pub fn or_error<T>(&self, result: T) -> PyResult<T> {
+        match self.take_error() {
+            Some(e) => Err(e),
+            None => Ok(result),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Option<PyErr>> {
+        self.shared.error.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn keep(&self, e: PyErr) {
+        let mut slot = self.lock();
+        if slot.is_none() {
+            *slot = Some(e);
+        }
+        self.shared.failed.store(true, Ordering::Relaxed);
+    }
+
+    /// Call `f` with the vectors `args` as numpy arrays and convert its result with `convert`;
+    /// `None` (the error kept) if a callable failed before or fails now. An exception raised by
+    /// `f` is kept unchanged (with a note naming `name` where Python takes notes); a result
+    /// `convert` refuses is kept as its error.
+    fn call<T>(
+        &self,
+        f: &Py<PyAny>,
+        name: &str,
+        args: &[&VectorOf<Dyn>],
+        convert: impl FnOnce(&Bound<'_, PyAny>) -> PyResult<T>,
+    ) -> Option<T> {
+        if self.failed() {
+            return None;
+        }
         Python::attach(|py| {
             let arrays: Vec<_> = args
                 .iter()
                 .map(|v| PyArray1::from_slice(py, v.as_slice()))
                 .collect();
-            let out = match arrays.as_slice() {
-                [x] => f.call1(py, (x,)),
-                [x, u] => f.call1(py, (x, u)),
-                _ => unreachable!("one or two arguments"),
-            };
-            match out.and_then(|v| v.extract::<f64>(py)) {
-                Ok(v) => v,
+            let out = match PyTuple::new(py, arrays).and_then(|a| f.bind(py).call1(a)) {
+                Ok(out) => out,
                 Err(e) => {
-                    self.keep(value_error(name, format!("the callable failed: {e}")));
-                    f64::NAN
+                    if let Ok(note) = e.value(py).getattr("add_note") {
+                        let _ = note.call1((format!("raised by the model's {name}"),));
+                    }
+                    self.keep(e);
+                    return None;
                 }
-            }
-        })
-    }
-}
-
-impl Dynamics<Dyn, Dyn> for Callbacks<'_> {
-    fn dims(&self) -> (Dyn, Dyn) {
-        (Dyn(self.model.nx), Dyn(self.model.nu))
-    }
-    fn step(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> VectorOf<Dyn> {
-        let nx = self.model.nx;
-        Python::attach(|py| {
-            let (xa, ua) = (
-                PyArray1::from_slice(py, x.as_slice()),
-                PyArray1::from_slice(py, u.as_slice()),
-            );
-            let out = self
-                .model
-                .step
-                .call1(py, (xa, ua))
-                .and_then(|v| array_of(v.bind(py), "step(x, u)", &[nx]));
-            match out {
-                Ok(v) => VectorOf::<Dyn>::from_vec(v),
+            };
+            match convert(&out) {
+                Ok(v) => Some(v),
                 Err(e) => {
                     self.keep(e);
-                    VectorOf::<Dyn>::from_element(nx, f64::NAN)
+                    None
                 }
             }
         })
     }
-}
 
-impl RunningCost<Dyn, Dyn> for Callbacks<'_> {
-    fn cost(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> f64 {
-        self.scalar(&self.model.cost, "cost", &[x, u])
+    fn scalar(&self, f: &Py<PyAny>, name: &str, args: &[&VectorOf<Dyn>]) -> f64 {
+        self.call(f, name, args, |v| {
+            v.extract::<f64>().map_err(|_| {
+                PyTypeError::new_err(format!("{name}: must return a float, got {}", type_name(v)))
+            })
+        })
+        .unwrap_or(f64::NAN)
     }
 }
 
-impl TerminalCost<Dyn> for Callbacks<'_> {
+fn type_name(v: &Bound<'_, PyAny>) -> String {
+    v.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "object".into())
+}
+
+/// The `k`-th of the `names.len()` arrays of the tuple `out` that the callable `callable`
+/// returned, each of its shape in `shapes`, as row-major numbers (non-finite entries kept: the
+/// solvers refuse them).
+fn arrays_of(
+    out: &Bound<'_, PyAny>,
+    callable: &str,
+    names: &[&str],
+    shapes: &[&[usize]],
+) -> PyResult<Vec<Vec<f64>>> {
+    let items: Vec<Bound<'_, PyAny>> = match out.cast::<PyTuple>() {
+        Ok(t) => t.iter().collect(),
+        Err(_) => match out.extract::<Vec<Bound<'_, PyAny>>>() {
+            Ok(v) if !out.hasattr("shape").unwrap_or(false) => v,
+            _ => vec![],
+        },
+    };
+    if items.len() != names.len() {
+        return Err(PyTypeError::new_err(format!(
+            "{callable}: must return a tuple ({}), got {}",
+            names.join(", "),
+            type_name(out)
+        )));
+    }
+    items
+        .iter()
+        .zip(names)
+        .zip(shapes)
+        .map(|((v, n), s)| array_unchecked(v, &format!("{callable}: {n}"), s))
+        .collect()
+}
+
+/// A row-major `rows x columns` matrix of runtime size.
+fn matrix(rows: usize, columns: usize, v: &[f64]) -> MatrixOf<Dyn, Dyn> {
+    MatrixOf::<Dyn, Dyn>::from_row_slice(rows, columns, v)
+}
+
+impl Dynamics<Dyn, Dyn> for PyModel {
+    fn dims(&self) -> (Dyn, Dyn) {
+        let m = self.model();
+        (Dyn(m.nx), Dyn(m.nu))
+    }
+
+    fn step(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> VectorOf<Dyn> {
+        let nx = self.model().nx;
+        self.call(&self.model().step, "step(x, u)", &[x, u], |v| {
+            array_unchecked(v, "step(x, u)", &[nx])
+        })
+        .map(VectorOf::<Dyn>::from_vec)
+        .unwrap_or_else(|| VectorOf::<Dyn>::from_element(nx, f64::NAN))
+    }
+
+    fn linearize(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> Linearization<Dyn, Dyn> {
+        let m = self.model();
+        let Some(jacobians) = &m.jacobians else {
+            return fd::jacobians(self, x, u);
+        };
+        let (nx, nu) = (m.nx, m.nu);
+        let next = self.step(x, u);
+        let parts = self.call(jacobians, "jacobians(x, u)", &[x, u], |v| {
+            arrays_of(v, "jacobians(x, u)", &["fx", "fu"], &[&[nx, nx], &[nx, nu]])
+        });
+        match parts {
+            Some(p) => Linearization {
+                next,
+                fx: matrix(nx, nx, &p[0]),
+                fu: matrix(nx, nu, &p[1]),
+            },
+            None => Linearization {
+                next,
+                fx: MatrixOf::<Dyn, Dyn>::from_element(nx, nx, f64::NAN),
+                fu: MatrixOf::<Dyn, Dyn>::from_element(nx, nu, f64::NAN),
+            },
+        }
+    }
+}
+
+impl RunningCost<Dyn, Dyn> for PyModel {
+    fn cost(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> f64 {
+        self.scalar(&self.model().cost, "cost(x, u)", &[x, u])
+    }
+
+    fn quadratize(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> CostQuadratic<Dyn, Dyn> {
+        let m = self.model();
+        let Some(derivatives) = &m.cost_derivatives else {
+            return fd::cost_quadratic(self, x, u);
+        };
+        let (nx, nu) = (m.nx, m.nu);
+        let l = RunningCost::cost(self, x, u);
+        let parts = self.call(derivatives, "cost_derivatives(x, u)", &[x, u], |v| {
+            arrays_of(
+                v,
+                "cost_derivatives(x, u)",
+                &["lx", "lu", "lxx", "luu", "lux"],
+                &[&[nx], &[nu], &[nx, nx], &[nu, nu], &[nu, nx]],
+            )
+        });
+        let mut q = CostQuadratic::zeros(Dyn(nx), Dyn(nu));
+        q.l = l;
+        match parts {
+            Some(p) => {
+                q.lx = VectorOf::<Dyn>::from_column_slice(&p[0]);
+                q.lu = VectorOf::<Dyn>::from_column_slice(&p[1]);
+                q.lxx = matrix(nx, nx, &p[2]);
+                q.luu = matrix(nu, nu, &p[3]);
+                q.lux = matrix(nu, nx, &p[4]);
+            }
+            None => {
+                q.l = f64::NAN;
+                q.lx.fill(f64::NAN);
+                q.lxx.fill(f64::NAN);
+            }
+        }
+        q
+    }
+}
+
+impl TerminalCost<Dyn> for PyModel {
     fn cost(&self, x: &VectorOf<Dyn>) -> f64 {
-        match &self.model.terminal {
-            Some(f) => self.scalar(f, "terminal", &[x]),
+        match &self.model().terminal {
+            Some(f) => self.scalar(f, "terminal(x)", &[x]),
             None => 0.0,
         }
     }
@@ -172,51 +393,25 @@ pub fn ddp<'py>(
     second_order: bool,
     tolerance: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let m = model.get();
-    let x0 = VectorOf::<Dyn>::from_vec(array_of(x0, "x0", &[m.nx])?);
-    let shape: Vec<usize> = controls
-        .getattr("shape")
-        .and_then(|s| s.extract())
-        .unwrap_or_default();
-    let horizon = shape.first().copied().unwrap_or(0);
-    if horizon == 0 || horizon > MAX_HORIZON {
-        return Err(value_error(
-            "controls",
-            format!("expected shape (T, {}) with 1 <= T <= {MAX_HORIZON}", m.nu),
-        ));
-    }
-    let flat = array_of(controls, "controls", &[horizon, m.nu])?;
-    let us: Vec<VectorOf<Dyn>> = flat
-        .chunks(m.nu)
-        .map(VectorOf::<Dyn>::from_column_slice)
-        .collect();
+    let pm = PyModel::new(model.clone().unbind());
+    let (nx, nu) = (pm.model().nx, pm.model().nu);
+    let x0 = vector_dyn(x0, "x0", nx)?;
+    let us = array_rows(controls, "controls", nu, 1..=MAX_HORIZON, "T")?;
+    let horizon = us.len();
     let options = DdpOptions {
         second_order,
         max_iterations,
         tolerance,
         ..DdpOptions::default()
     };
-    let mut solver = Ddp::with_dims(Dyn(m.nx), Dyn(m.nu), horizon, options).py()?;
-    let cb = Callbacks {
-        model: m,
-        error: Mutex::new(None),
-    };
-    let result = solver.solve(&cb, &cb, &cb, &x0, WarmStart::Controls(&us));
-    if let Some(e) = cb.error.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        return Err(e);
-    }
-    let s = result.py()?;
+    let mut solver = Ddp::with_dims(Dyn(nx), Dyn(nu), horizon, options).py()?;
+    let result = solver.solve(&pm, &pm, &pm, &x0, WarmStart::Controls(&us));
+    let s = pm.or_error(result)?.py()?;
     let d = PyDict::new(py);
-    let states: Vec<Vec<f64>> = solver.states().iter().map(|x| x.as_slice().to_vec()).collect();
-    let controls: Vec<Vec<f64>> = solver.controls().iter().map(|u| u.as_slice().to_vec()).collect();
-    let gains: Vec<Vec<Vec<f64>>> = solver
-        .gains()
-        .iter()
-        .map(|k| k.row_iter().map(|r| r.iter().copied().collect()).collect())
-        .collect();
-    d.set_item("states", PyArray2::from_vec2(py, &states)?)?;
-    d.set_item("controls", PyArray2::from_vec2(py, &controls)?)?;
-    d.set_item("gains", PyArray3::from_vec3(py, &gains)?)?;
+    let gains = Array3::from_shape_fn((horizon, nu, nx), |(t, i, j)| solver.gains()[t][(i, j)]);
+    d.set_item("states", rows_dyn(py, solver.states(), nx))?;
+    d.set_item("controls", rows_dyn(py, solver.controls(), nu))?;
+    d.set_item("gains", gains.into_pyarray(py))?;
     d.set_item("cost", s.cost)?;
     d.set_item("initial_cost", s.initial_cost)?;
     d.set_item("iterations", s.iterations)?;

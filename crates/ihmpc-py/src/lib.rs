@@ -7,6 +7,7 @@
 
 mod convert;
 mod custom;
+mod custom_pipeline;
 mod pipeline;
 mod systems;
 
@@ -14,7 +15,8 @@ use pyo3::prelude::*;
 
 /// Infinite-horizon MPC for periodic tasks with contacts (Erez, Tassa, Todorov, RSS 2011): the
 /// paper's planar hopper and 2D problem, the offline stage (limit cycle §III-B, value models
-/// §VI), the IHMPC planner (§V) and its closed loop.
+/// §VI), the IHMPC planner (§V) and its closed loop; and the same pipeline on models written in
+/// Python.
 #[pymodule]
 #[pyo3(name = "_ihmpc")]
 mod ihmpc_module {
@@ -28,6 +30,9 @@ mod ihmpc_module {
 
     #[pymodule_export]
     use crate::custom::{Model, ddp};
+
+    #[pymodule_export]
+    use crate::custom_pipeline::{Cycle, IhmpcPlanner, Value, closed_loop_model, fit_value, optimize_cycle};
 
     #[pymodule_init]
     fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {

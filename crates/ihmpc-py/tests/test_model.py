@@ -80,6 +80,7 @@ def test_model_errors_name_the_argument():
     def boom(x, u):
         raise RuntimeError("the model broke")
 
+    # An exception raised by a callable is raised again unchanged.
     failing = ihmpc.Model(2, 1, step=lambda x, u: x, cost=boom)
-    with pytest.raises(ValueError, match="the model broke"):
+    with pytest.raises(RuntimeError, match="^the model broke"):
         ihmpc.ddp(failing, np.zeros(2), np.zeros((5, 1)))

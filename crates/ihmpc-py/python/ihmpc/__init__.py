@@ -11,8 +11,12 @@ Predictive Control for Periodic Tasks with Contacts*, RSS 2011):
   ``action(x)``;
 - :func:`closed_loop`: the library's closed loop of a planner driving a plant;
 - :class:`Model` and :func:`ddp`: a model written in Python (sizes given at run time, the
-  dynamics and costs as callables, derivatives by central differences) and the library's DDP
-  (appendix, eqs. 9-14) on it;
+  dynamics and costs as callables, their derivatives as callables or by central differences)
+  and the library's DDP (appendix, eqs. 9-14) on it;
+- the pipeline on such a model: :func:`optimize_cycle` (its limit cycle, §III-B, a
+  :class:`Cycle`), :func:`fit_value` (the value models around it, §VI, a :class:`Value`),
+  :class:`IhmpcPlanner` (IHMPC, §V, with the planner contract) and :func:`closed_loop_model`
+  (the library's closed loop on a plant that may be another model);
 - the gymnasium environment ``ihmpc/Hopper-v0`` (:mod:`ihmpc.gym`), registered on import when
   gymnasium is installed.
 
@@ -22,28 +26,40 @@ message, which names the offending argument.
 
 from ._ihmpc import (
     DIVERGED_SPEED,
+    Cycle,
     Hopper,
+    IhmpcPlanner,
     Model,
     Offline,
     Planner,
     Point2d,
+    Value,
     __version__,
     closed_loop,
+    closed_loop_model,
     ddp,
+    fit_value,
     offline,
+    optimize_cycle,
 )
 
 __all__ = [
     "DIVERGED_SPEED",
+    "Cycle",
     "Hopper",
+    "IhmpcPlanner",
     "Model",
     "Offline",
     "Planner",
     "Point2d",
+    "Value",
     "__version__",
     "closed_loop",
+    "closed_loop_model",
     "ddp",
+    "fit_value",
     "offline",
+    "optimize_cycle",
 ]
 
 #: The id of the hopper environment in gymnasium's registry.

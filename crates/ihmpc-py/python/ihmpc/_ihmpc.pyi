@@ -138,8 +138,9 @@ def closed_loop(
 
 class Model:
     """A model written in Python (eq. 1-2): ``step(x, u) -> x'``, ``cost(x, u) -> float`` and
-    optionally ``terminal(x) -> float``, for ``nx`` states and ``nu`` controls; derivatives by
-    central differences."""
+    optionally ``terminal(x) -> float``, for ``nx`` states and ``nu`` controls; the derivatives
+    (eq. 11) from ``jacobians(x, u) -> (fx, fu)`` and ``cost_derivatives(x, u) -> (lx, lu, lxx,
+    luu, lux)`` when given, by central differences otherwise."""
 
     def __init__(
         self,
@@ -148,11 +149,20 @@ class Model:
         step: Callable[[F64, F64], ArrayLike],
         cost: Callable[[F64, F64], float],
         terminal: Callable[[F64], float] | None = None,
+        jacobians: Callable[[F64, F64], tuple[ArrayLike, ArrayLike]] | None = None,
+        cost_derivatives: Callable[
+            [F64, F64], tuple[ArrayLike, ArrayLike, ArrayLike, ArrayLike, ArrayLike]
+        ]
+        | None = None,
     ) -> None: ...
     @property
     def nx(self) -> int: ...
     @property
     def nu(self) -> int: ...
+    @property
+    def has_jacobians(self) -> bool: ...
+    @property
+    def has_cost_derivatives(self) -> bool: ...
 
 def ddp(
     model: Model,
@@ -166,3 +176,129 @@ def ddp(
     """DDP (appendix, eqs. 9-14) on a :class:`Model` from ``x0``, warm-started from
     ``controls`` of shape ``(T, nu)``: ``states``, ``controls``, ``gains``, ``cost``,
     ``initial_cost``, ``iterations``, ``stop``."""
+
+class Cycle:
+    """A limit cycle of a :class:`Model` (§III-B), made by :func:`optimize_cycle`."""
+
+    @property
+    def states(self) -> F64: ...
+    @property
+    def controls(self) -> F64: ...
+    @property
+    def shift(self) -> F64: ...
+    @property
+    def costs(self) -> F64: ...
+    @property
+    def residuals(self) -> F64: ...
+    @property
+    def average_cost(self) -> float: ...
+    @property
+    def max_dynamics_residual(self) -> float: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def report(self) -> dict[str, Any]: ...
+    def __len__(self) -> int: ...
+
+def optimize_cycle(
+    model: Model,
+    states: ArrayLike,
+    shift: ArrayLike | None = None,
+    closure: Literal["exact", "fixed"] | Sequence[int] = "exact",
+    weights: ArrayLike | None = None,
+    bounds: tuple[ArrayLike, ArrayLike] | None = None,
+    lambdas: Sequence[float] | None = None,
+    max_iterations: int = 200,
+    controls: ArrayLike | None = None,
+    *,
+    residual_tolerance: float = 1e-9,
+    max_seconds: float | None = None,
+) -> Cycle:
+    """The limit cycle of ``model`` from the ring ``states`` (N, nx) closed by ``shift``
+    (§III-B): penalty continuation over ``lambdas``, Levenberg-Marquardt, inverse dynamics."""
+
+class Value:
+    """The quadratic value models around a :class:`Cycle` (§VI), made by :func:`fit_value`."""
+
+    @property
+    def v(self) -> F64: ...
+    @property
+    def vx(self) -> F64: ...
+    @property
+    def vxx(self) -> F64: ...
+    @property
+    def gains(self) -> F64: ...
+    @property
+    def states(self) -> F64: ...
+    @property
+    def controls(self) -> F64: ...
+    @property
+    def average_cost(self) -> float: ...
+    @property
+    def invariant(self) -> list[int]: ...
+    @property
+    def periodic(self) -> list[int]: ...
+    @property
+    def report(self) -> dict[str, Any]: ...
+    def nearest(self, x: ArrayLike) -> int: ...
+    def evaluate(self, x: ArrayLike, i: int | None = None) -> float: ...
+    def linear_feedback(self, x: ArrayLike) -> F64: ...
+    def __len__(self) -> int: ...
+
+def fit_value(
+    model: Model,
+    cycle: Cycle,
+    second_order: bool = False,
+    periodic: Sequence[int] = (),
+    invariant: Sequence[int] = (),
+    convexify_cost: bool = False,
+    least_squares: bool = True,
+    *,
+    rounds: int = 50,
+    max_iterations: int = 50,
+) -> Value:
+    """The value models around ``cycle`` (§VI): the cyclic backward integration, then the
+    least-squares fit of §VI-B started from it when ``least_squares``."""
+
+class IhmpcPlanner:
+    """IHMPC (§V) or plain MPC (§IV, ``terminal="none"``) of a :class:`Model`, with the planner
+    contract ``plan(x)`` / ``action(x)``."""
+
+    def __init__(
+        self,
+        model: Model,
+        value: Value,
+        horizon: int = 10,
+        restart_every_step: bool = False,
+        terminal: Literal["value", "none"] = "value",
+        terminal_hessian_scale: float = 1.0,
+        max_iterations: int = 5,
+        bounds: tuple[ArrayLike, ArrayLike] | None = None,
+        *,
+        second_order: bool = True,
+        max_seconds: float | None = None,
+    ) -> None: ...
+    @property
+    def horizon(self) -> int: ...
+    @property
+    def terminal(self) -> str: ...
+    @property
+    def restart_every_step(self) -> bool: ...
+    @property
+    def model(self) -> Model: ...
+    @property
+    def value(self) -> Value: ...
+    def plan(self, x: ArrayLike) -> dict[str, Any]: ...
+    def action(self, x: ArrayLike) -> F64: ...
+    def reset(self) -> None: ...
+    @property
+    def plan_states(self) -> F64: ...
+    @property
+    def plan_controls(self) -> F64: ...
+    @property
+    def plan_gains(self) -> F64: ...
+
+def closed_loop_model(planner: IhmpcPlanner, plant: Model, start: ArrayLike, steps: int) -> dict[str, Any]:
+    """The library's closed loop (§V) of ``planner`` driving ``plant`` (possibly another model of
+    the same sizes) from ``start``: ``states``, ``controls``, ``plan_seconds``, ``iterations``,
+    ``failed_plans``, ``diverged_at``."""
