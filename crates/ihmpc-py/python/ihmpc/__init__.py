@@ -17,6 +17,8 @@ Predictive Control for Periodic Tasks with Contacts*, RSS 2011):
   :class:`Cycle`), :func:`fit_value` (the value models around it, §VI, a :class:`Value`),
   :class:`IhmpcPlanner` (IHMPC, §V, with the planner contract) and :func:`closed_loop_model`
   (the library's closed loop on a plant that may be another model);
+- MuJoCo models (hinge and slide joints) as such models: :func:`ihmpc.mujoco.model`
+  (:mod:`ihmpc.mujoco`, needs the ``mujoco`` package);
 - the gymnasium environment ``ihmpc/Hopper-v0`` (:mod:`ihmpc.gym`), registered on import when
   gymnasium is installed.
 

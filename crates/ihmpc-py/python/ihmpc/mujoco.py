@@ -1,0 +1,104 @@
+"""MuJoCo models as models of the library (paper eq. 1): ``x' = f(x, u)`` is ``frame_skip``
+calls of ``mujoco.mj_step`` on a ``MjData`` of the model's own, never the caller's.
+
+The state is ``x = (qpos, qvel)`` and the control is ``ctrl``. Only models whose joints are all
+hinges and slides are taken: then ``qpos`` and ``qvel`` have the same size and a state
+difference is a plain difference. Free and ball joints (quaternions in ``qpos``) and actuator
+activations (``na > 0``, a state outside ``qpos, qvel``) are refused with a ``ValueError`` naming
+the joint or the field, until they are supported.
+
+The Jacobians ``(f_x, f_u)`` come from ``mujoco.mjd_transitionFD`` (centred differences) at each
+of the ``frame_skip`` physics steps, chained: ``f_x = A_k ... A_1`` and
+``f_u = sum_j A_k ... A_(j+1) B_j`` (the control is held over the frame skip).
+
+    import mujoco, ihmpc, ihmpc.mujoco
+    m = mujoco.MjModel.from_xml_path("pendulum.xml")
+    model = ihmpc.mujoco.model(m, frame_skip=4, cost=lambda x, u: ...)
+    cycle = ihmpc.optimize_cycle(model, states, shift=..., closure="fixed")
+
+Every call of ``step`` sets the whole state (``qpos``, ``qvel``, ``ctrl``, ``time`` and the
+solver's warm start ``qacc_warmstart`` to zero), so a step depends on ``(x, u)`` alone.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ._ihmpc import Model
+
+_SUPPORTED = {2: "slide", 3: "hinge"}
+_NAMES = {0: "free", 1: "ball", 2: "slide", 3: "hinge"}
+
+
+def model(
+    mj_model,
+    frame_skip: int = 1,
+    *,
+    cost: Callable[[np.ndarray, np.ndarray], float],
+    terminal: Callable[[np.ndarray], float] | None = None,
+    cost_derivatives=None,
+    eps: float = 1e-6,
+) -> Model:
+    """A :class:`ihmpc.Model` of the ``mujoco.MjModel`` ``mj_model``: one step is
+    ``frame_skip`` physics steps with the control held; ``cost(x, u)`` (and optionally
+    ``terminal(x)`` and ``cost_derivatives``) as for :class:`ihmpc.Model`. ``eps`` is the
+    perturbation of ``mujoco.mjd_transitionFD``."""
+    import mujoco
+
+    if not isinstance(mj_model, mujoco.MjModel):
+        raise ValueError(f"invalid value for `mj_model`: must be a mujoco.MjModel, got {type(mj_model).__name__}")
+    if isinstance(frame_skip, bool) or not isinstance(frame_skip, int) or not 1 <= frame_skip <= 1000:
+        raise ValueError(f"invalid value for `frame_skip`: must be an integer between 1 and 1000, got {frame_skip!r}")
+    if not (isinstance(eps, float) and np.isfinite(eps) and eps > 0):
+        raise ValueError(f"invalid value for `eps`: must be a positive finite float, got {eps!r}")
+    for j in range(mj_model.njnt):
+        t = int(mj_model.jnt_type[j])
+        if t not in _SUPPORTED:
+            name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"#{j}"
+            raise ValueError(
+                f"invalid value for `mj_model`: joint {name!r} is a {_NAMES.get(t, t)} joint; "
+                "only hinge and slide joints are supported (state = (qpos, qvel))"
+            )
+    if mj_model.na > 0:
+        raise ValueError(
+            f"invalid value for `mj_model`: {mj_model.na} actuator activations (na > 0) are not supported"
+        )
+    if mj_model.nu == 0:
+        raise ValueError("invalid value for `mj_model`: the model has no actuators (nu = 0)")
+    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
+    data = mujoco.MjData(mj_model)
+    nx = nq + nv
+
+    def load(x, u):
+        data.time = 0.0
+        data.qpos[:] = x[:nq]
+        data.qvel[:] = x[nq:]
+        data.ctrl[:] = u
+        data.qacc_warmstart[:] = 0.0
+
+    def state():
+        return np.concatenate([data.qpos, data.qvel])
+
+    def step(x, u):
+        load(x, u)
+        for _ in range(frame_skip):
+            mujoco.mj_step(mj_model, data)
+        return state()
+
+    a = np.zeros((2 * nv, 2 * nv))
+    b = np.zeros((2 * nv, nu))
+
+    def jacobians(x, u):
+        load(x, u)
+        fx = np.eye(nx)
+        fu = np.zeros((nx, nu))
+        for _ in range(frame_skip):
+            mujoco.mjd_transitionFD(mj_model, data, eps, True, a, b, None, None)
+            fx = a @ fx
+            fu = a @ fu + b
+            mujoco.mj_step(mj_model, data)
+        return fx, fu
+
+    return Model(nx, nu, step, cost, terminal, jacobians=jacobians, cost_derivatives=cost_derivatives)

@@ -1,0 +1,113 @@
+"""MuJoCo models as models of the library (`ihmpc.mujoco.model`): the step is MuJoCo's on the
+model's own data, the chained `mjd_transitionFD` Jacobians agree with central differences of
+the step, unsupported joints are refused by name, and the library's DDP runs on it."""
+
+import mujoco
+import numpy as np
+import pytest
+
+import ihmpc
+import ihmpc.mujoco
+
+CART_POLE = """
+<mujoco>
+  <option timestep="0.005"/>
+  <worldbody>
+    <body name="cart">
+      <joint name="slider" type="slide" axis="1 0 0" damping="0.1"/>
+      <geom type="box" size="0.1 0.05 0.05" mass="1"/>
+      <body name="pole">
+        <joint name="hinge" type="hinge" axis="0 1 0" damping="0.02"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.02" mass="0.2"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator><motor joint="slider" gear="1"/></actuator>
+</mujoco>
+"""
+
+
+def cost(x, u):
+    return float(x[0] ** 2 + (x[1] - np.pi) ** 2 + 0.1 * x[3] ** 2 + 0.01 * u[0] ** 2)
+
+
+@pytest.fixture(scope="module")
+def mj():
+    return mujoco.MjModel.from_xml_string(CART_POLE)
+
+
+def test_step_is_mujocos_on_its_own_data(mj):
+    model = ihmpc.mujoco.model(mj, frame_skip=4, cost=cost)
+    assert (model.nx, model.nu) == (4, 1) and model.has_jacobians
+    step, _ = callables(mj, 4)
+    x, u = np.array([0.1, 0.3, -0.2, 1.0]), np.array([2.0])
+    d = mujoco.MjData(mj)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = x[:2], x[2:], u
+    for _ in range(4):
+        mujoco.mj_step(mj, d)
+    first = step(x, u)
+    np.testing.assert_array_equal(first, np.concatenate([d.qpos, d.qvel]))
+    # The same again: the step depends on (x, u) alone, not on the data's history.
+    step(first, u)
+    np.testing.assert_array_equal(step(x, u), first)
+
+
+def test_chained_jacobians_match_central_differences(mj):
+    frame_skip = 4
+    data = mujoco.MjData(mj)
+
+    def step(x, u):
+        data.time = 0.0
+        data.qpos[:], data.qvel[:], data.ctrl[:] = x[:2], x[2:], u
+        data.qacc_warmstart[:] = 0.0
+        for _ in range(frame_skip):
+            mujoco.mj_step(mj, data)
+        return np.concatenate([data.qpos, data.qvel])
+
+    _, jac = callables(mj, frame_skip)
+    x, u = np.array([0.1, 0.3, -0.2, 1.0]), np.array([2.0])
+    fx, fu = jac(x, u)
+    h = 1e-6
+    fx_fd = np.column_stack([(step(x + h * e, u) - step(x - h * e, u)) / (2 * h) for e in np.eye(4)])
+    fu_fd = np.column_stack([(step(x, u + h * e) - step(x, u - h * e)) / (2 * h) for e in np.eye(1)])
+    np.testing.assert_allclose(fx, fx_fd, atol=1e-6, rtol=1e-5)
+    np.testing.assert_allclose(fu, fu_fd, atol=1e-7, rtol=1e-5)
+
+
+def callables(mj, frame_skip):
+    """The `step` and `jacobians` callables the adapter gives `ihmpc.Model`."""
+    captured = {}
+    real = ihmpc.mujoco.Model
+
+    def capture(*args, **kwargs):
+        captured["step"] = args[2]
+        captured.update(kwargs)
+        return real(*args, **kwargs)
+
+    ihmpc.mujoco.Model = capture
+    try:
+        ihmpc.mujoco.model(mj, frame_skip=frame_skip, cost=cost)
+    finally:
+        ihmpc.mujoco.Model = real
+    return captured["step"], captured["jacobians"]
+
+
+def test_ddp_on_a_mujoco_model_lowers_the_cost(mj):
+    model = ihmpc.mujoco.model(mj, frame_skip=4, cost=cost)
+    x0 = np.zeros(4)
+    out = ihmpc.ddp(model, x0, np.zeros((40, 1)), max_iterations=30)
+    assert np.isfinite(out["cost"]) and out["cost"] < 0.9 * out["initial_cost"]
+
+
+def test_unsupported_models_are_refused_by_name():
+    free = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body name="b"><freejoint name="root"/><geom size="0.1"/></body></worldbody>'
+        '<actuator><motor joint="root" gear="1 0 0 0 0 0"/></actuator></mujoco>'
+    )
+    with pytest.raises(ValueError, match="'root' is a free joint"):
+        ihmpc.mujoco.model(free, cost=cost)
+    mj = mujoco.MjModel.from_xml_string(CART_POLE)
+    with pytest.raises(ValueError, match="frame_skip"):
+        ihmpc.mujoco.model(mj, frame_skip=0, cost=cost)
+    with pytest.raises(ValueError, match="mj_model"):
+        ihmpc.mujoco.model("cart_pole.xml", cost=cost)
