@@ -111,3 +111,11 @@ def test_unsupported_models_are_refused_by_name():
         ihmpc.mujoco.model(mj, frame_skip=0, cost=cost)
     with pytest.raises(ValueError, match="mj_model"):
         ihmpc.mujoco.model("cart_pole.xml", cost=cost)
+
+
+def test_rk4_models_take_central_differences_of_the_step():
+    rk4 = mujoco.MjModel.from_xml_string(CART_POLE.replace('<option timestep="0.005"/>', '<option timestep="0.005" integrator="RK4"/>'))
+    model = ihmpc.mujoco.model(rk4, frame_skip=4, cost=cost)
+    assert not model.has_jacobians
+    out = ihmpc.ddp(model, np.zeros(4), np.zeros((40, 1)), max_iterations=30)
+    assert np.isfinite(out["cost"]) and out["cost"] < 0.9 * out["initial_cost"]

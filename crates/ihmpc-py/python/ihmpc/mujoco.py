@@ -9,7 +9,9 @@ the joint or the field, until they are supported.
 
 The Jacobians ``(f_x, f_u)`` come from ``mujoco.mjd_transitionFD`` (centred differences) at each
 of the ``frame_skip`` physics steps, chained: ``f_x = A_k ... A_1`` and
-``f_u = sum_j A_k ... A_(j+1) B_j`` (the control is held over the frame skip).
+``f_u = sum_j A_k ... A_(j+1) B_j`` (the control is held over the frame skip). For a model
+integrated by RK4, which ``mjd_transitionFD`` does not take (gymnasium's ``Hopper-v5`` is
+one), they are the library's central differences of the whole step.
 
     import mujoco, ihmpc, ihmpc.mujoco
     m = mujoco.MjModel.from_xml_path("pendulum.xml")
@@ -101,4 +103,9 @@ def model(
             mujoco.mj_step(mj_model, data)
         return fx, fu
 
-    return Model(nx, nu, step, cost, terminal, jacobians=jacobians, cost_derivatives=cost_derivatives)
+    # mjd_transitionFD does not take the RK4 integrator (gymnasium's MuJoCo models use it):
+    # the library's central differences of the step then give the Jacobians.
+    rk4 = int(mj_model.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
+    return Model(
+        nx, nu, step, cost, terminal, jacobians=None if rk4 else jacobians, cost_derivatives=cost_derivatives
+    )
