@@ -26,7 +26,7 @@
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal, closed_loop};
 use ihmpc::cycle::{self, Closure, CycleOptions, Ring};
 use ihmpc::model::{CostQuadratic, Dyn, Dynamics, RunningCost, VectorOf};
-use ihmpc::value::{self, ValueFitOptions};
+use ihmpc::value::{self, ValueFitOptions, ValueModel};
 use plotters::prelude::*;
 use std::f64::consts::TAU;
 use std::path::PathBuf;
@@ -168,15 +168,11 @@ impl Outcome {
     }
 }
 
-/// Distance of `x` from the nearest point of the cycle, angle wrapped to a half turn.
-fn distance_to_cycle(cycle: &[VectorOf<Dyn>], x: &VectorOf<Dyn>) -> f64 {
-    cycle
-        .iter()
-        .map(|c| {
-            let mut d = x - c;
-            d[1] = (d[1] + TAU / 2.0).rem_euclid(TAU) - TAU / 2.0;
-            d.norm()
-        })
+/// Distance of `x` from the nearest point of the cycle, the pole's angle wrapped to a half turn
+/// (the value model's own state difference, [`ValueModel::delta`]).
+fn distance_to_cycle(value: &ValueModel<Dyn, Dyn>, x: &VectorOf<Dyn>) -> f64 {
+    (0..value.len())
+        .map(|i| value.delta(i, x).norm())
         .fold(f64::INFINITY, f64::min)
 }
 
@@ -311,7 +307,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "mean_pole_rate": outcome.mean_rate,
             "target_pole_rate": omega,
             "max_cart_offset": outcome.max_cart,
-            "final_distance_to_cycle": distance_to_cycle(&cycle.states, record.states.last().expect("a state")),
+            "final_distance_to_cycle": distance_to_cycle(planner.value(), record.states.last().expect("a state")),
             "diverged_at": record.diverged_at,
             "plan_ms_median": closed_loop::quantile(&plan_ms, 0.5),
             "plan_ms_max": closed_loop::quantile(&plan_ms, 1.0),

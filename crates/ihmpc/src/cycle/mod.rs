@@ -122,16 +122,6 @@ where
         }
     }
 
-    /// Check every setting, naming the offending field, for the options' own sizes (those of
-    /// the weights and bounds).
-    pub fn validate(&self) -> Result<()> {
-        let nu = match &self.inverse_dynamics.bounds {
-            Some((lo, _)) => lo.len(),
-            None => U::try_to_usize().unwrap_or(0),
-        };
-        self.validate_for(self.inverse_dynamics.weights.len(), nu)
-    }
-
     /// Check every setting for a model of state dimension `nx` and control dimension `nu`,
     /// naming the offending field.
     pub fn validate_for(&self, nx: usize, nu: usize) -> Result<()> {
