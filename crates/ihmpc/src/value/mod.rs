@@ -172,16 +172,28 @@ where
         self.states.is_empty()
     }
 
+    /// The invariant and periodic coordinates as bit masks (coordinates past 63 looked up in
+    /// the lists), so that the searches over every cycle point test a bit per coordinate.
+    fn kinds(&self) -> Kinds<'_> {
+        let mask = |list: &[usize]| list.iter().filter(|&&j| j < 64).fold(0u64, |m, &j| m | (1 << j));
+        Kinds {
+            invariant: mask(&self.invariant),
+            periodic: mask(&self.periodic),
+            invariant_list: &self.invariant,
+            periodic_list: &self.periodic,
+        }
+    }
+
     /// Coordinate `j` of [`ValueModel::delta`]: `x_j - x_j(i)`, zero for an invariant
     /// coordinate, wrapped to `[-pi, pi)` for a periodic one.
     #[inline]
-    fn delta_coord(&self, i: usize, x: &VectorOf<X>, j: usize) -> f64 {
+    fn delta_coord_of(&self, kinds: &Kinds<'_>, i: usize, x: &VectorOf<X>, j: usize) -> f64 {
         let d = x[j] - self.states[i][j];
-        if self.invariant.contains(&j) {
+        if kinds.is(kinds.invariant, kinds.invariant_list, j) {
             0.0
-        } else if self.periodic.contains(&j) {
+        } else if kinds.is(kinds.periodic, kinds.periodic_list, j) {
             let tau = std::f64::consts::TAU;
-            d - tau * (d / tau + 0.5).floor()
+            d - tau * floor(d / tau + 0.5)
         } else {
             d
         }
@@ -197,8 +209,9 @@ where
 
     /// [`ValueModel::delta`] written into `out`.
     pub fn delta_into(&self, i: usize, x: &VectorOf<X>, out: &mut VectorOf<X>) {
+        let kinds = self.kinds();
         for j in 0..x.len() {
-            out[j] = self.delta_coord(i, x, j);
+            out[j] = self.delta_coord_of(&kinds, i, x, j);
         }
     }
 
@@ -222,17 +235,25 @@ where
 
     /// The cycle point nearest to `x` in the metric `sum_j w_j (x_j - x_j(i))^2`, invariant
     /// coordinates ignored.
+    ///
+    /// With non-negative weights the partial sums only grow, so a point is left as soon as its
+    /// partial distance exceeds the best one found (the same point is returned either way).
     pub fn nearest(&self, x: &VectorOf<X>, weights: &VectorOf<X>) -> usize {
+        let prune = weights.iter().all(|w| *w >= 0.0);
+        let kinds = self.kinds();
         let mut best = (f64::INFINITY, 0);
         for i in 0..self.states.len() {
-            let dist: f64 = (0..x.len())
-                .zip(weights.iter())
-                .map(|(j, w)| {
-                    let a = self.delta_coord(i, x, j);
-                    w * a * a
-                })
-                .sum();
-            if dist < best.0 {
+            let mut dist = -0.0;
+            let mut pruned = false;
+            for (j, w) in weights.iter().enumerate().take(x.len()) {
+                let a = self.delta_coord_of(&kinds, i, x, j);
+                dist += w * a * a;
+                if prune && dist > best.0 {
+                    pruned = true;
+                    break;
+                }
+            }
+            if !pruned && dist < best.0 {
                 best = (dist, i);
             }
         }
@@ -279,6 +300,33 @@ where
         for (o, c) in out.iter_mut().zip(self.controls[i].iter()) {
             *o += c;
         }
+    }
+}
+
+/// The coordinate kinds of a [`ValueModel`] ([`ValueModel::kinds`]).
+struct Kinds<'a> {
+    invariant: u64,
+    periodic: u64,
+    invariant_list: &'a [usize],
+    periodic_list: &'a [usize],
+}
+
+impl Kinds<'_> {
+    #[inline]
+    fn is(&self, mask: u64, list: &[usize], j: usize) -> bool {
+        if j < 64 { mask >> j & 1 == 1 } else { list.contains(&j) }
+    }
+}
+
+/// `v.floor()`, without the library call that `f64::floor` is on CPUs without SSE4.1 (the
+/// nearest-point search wraps three angles per cycle point; the result is the same).
+#[inline]
+fn floor(v: f64) -> f64 {
+    if v.abs() < 4.5e15 {
+        let t = v as i64 as f64;
+        if t > v { t - 1.0 } else { t }
+    } else {
+        v.floor()
     }
 }
 
@@ -862,6 +910,49 @@ mod tests {
         for i in 0..costs.len() {
             let j = (i + 1) % costs.len();
             assert!((c + v[i] - (costs[i] + v[j])).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn the_floor_is_f64_floor() {
+        for v in [
+            0.0, 0.3, 0.5, 0.99999, 1.0, 2.5, -0.3, -0.5, -1.0, -1.5, -2.0, 1e15, -1e15 - 0.5, 4e15 + 0.5, 1e300,
+            -1e300,
+        ] {
+            assert_eq!(floor(v).to_bits(), v.floor().to_bits(), "{v}");
+        }
+        assert!(floor(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn the_pruned_nearest_point_search_is_the_full_search() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let n = 17;
+        let states: Vec<Vector<3>> = (0..n)
+            .map(|_| Vector::<3>::from_fn(|_, _| rng.random_range(-4.0..4.0)))
+            .collect();
+        let m = ValueModel {
+            controls: vec![Vector::<1>::zeros(); n],
+            shift: Vector::<3>::zeros(),
+            average_cost: 0.0,
+            v: vec![0.0; n],
+            vx: vec![Vector::<3>::zeros(); n],
+            vxx: vec![Matrix::<3, 3>::zeros(); n],
+            gains: vec![Matrix::<1, 3>::zeros(); n],
+            invariant: vec![0],
+            periodic: vec![2],
+            states,
+        };
+        for _ in 0..500 {
+            let x = Vector::<3>::from_fn(|_, _| rng.random_range(-8.0..8.0));
+            let w = Vector::<3>::from_fn(|_, _| rng.random_range(0.0..2.0));
+            let full = (0..n)
+                .map(|i| (0..3).map(|j| w[j] * m.delta(i, &x)[j].powi(2)).sum::<f64>())
+                .enumerate()
+                .fold((0, f64::INFINITY), |b, (i, d)| if d < b.1 { (i, d) } else { b })
+                .0;
+            assert_eq!(m.nearest(&x, &w), full);
         }
     }
 
