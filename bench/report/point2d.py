@@ -49,8 +49,11 @@ def policies(s):
     return keys
 
 
-def name(k):
-    return "linear feedback" if k == "linear_feedback" else f"IHMPC h = {k[len('ihmpc_h'):]}"
+def name(k, terminal=None):
+    if k == "linear_feedback":
+        return "linear feedback"
+    label = {"far_field": "far field", "paper": "paper's models"}.get(terminal)
+    return f"IHMPC h = {k[len('ihmpc_h'):]}" + (f", {label}" if label else "")
 
 
 def agreement(s):
@@ -69,13 +72,22 @@ def agreement(s):
         "| policy | all " + f"{total:,}" + " | " + " | ".join(band(b) for b in bands) + " |",
         "|---|---|" + "---|" * len(bands),
     ]
+    terminal = s.get("terminal", "paper")
+    paper = s.get("policy_agreement_paper_terminal", {})
+    paper_bands = s.get("policy_agreement_by_distance_paper_terminal", {})
     for k in keys:
         cells = [pct(s["policy_agreement"][k])] + [pct(b["agreement"]) for b in s["policy_agreement_by_distance"][k]]
-        rows.append(f"| {name(k)} | " + " | ".join(cells) + " |")
+        rows.append(f"| {name(k, terminal if k != 'linear_feedback' else None)} | " + " | ".join(cells) + " |")
+        if k in paper:
+            cells = [pct(paper[k])] + [pct(b["agreement"]) for b in paper_bands[k]]
+            rows.append(f"| {name(k, 'paper')} | " + " | ".join(cells) + " |")
     h12 = s["policy_agreement"].get("ihmpc_h12")
     if h12 is not None:
         verdict = "reached" if h12 >= 0.95 else "**not reached**"
-        rows += ["", f"The aim of 95% at horizon 12 is {verdict}: {pct(h12)} (`policy_agreement.ihmpc_h12`)."]
+        with_what = "with the default terminal cost (the far field)" if terminal == "far_field" else "with the paper's models"
+        rows += ["", f"The aim of 95% at horizon 12 {with_what} is {verdict}: {pct(h12)} (`policy_agreement.ihmpc_h12`)."]
+        if "ihmpc_h12" in paper:
+            rows[-1] += f" With the paper's quadratic models alone: {pct(paper['ihmpc_h12'])} (`policy_agreement_paper_terminal.ihmpc_h12`)."
     return "\n".join(rows)
 
 
@@ -86,10 +98,14 @@ def benchmarks(s):
         "| `ihmpc point2d` (published run, docs/results/point2d-summary.json) | value |",
         "|---|---|",
         "| agreement with the MDP policy (within 5% of the control range) | "
-        + ", ".join(f"{name(k)} {pct(a[k])}" for k in keys)
+        + ", ".join(f"{name(k, s.get('terminal') if k != 'linear_feedback' else None)} {pct(a[k])}" for k in keys)
+        + "".join(
+            f", {name(k, 'paper')} {pct(v)}"
+            for k, v in sorted(s.get("policy_agreement_paper_terminal", {}).items(), key=lambda kv: int(kv[0][len("ihmpc_h"):]))
+        )
         + " |",
         f"| optimised cycle: average cost per step, max dynamics residual | {s['cycle']['average_cost']:.5e}, {s['cycle']['max_dynamics_residual']:.2g} |",
-        f"| seconds: MDP solve, limit cycle, value fit, policy maps | {s['seconds']['mdp_solve']:.2f}, {s['seconds']['cycle']:.4f}, {s['seconds']['value']:.4f}, {s['seconds']['policies']:.1f} |",
+        f"| seconds: MDP solve, limit cycle, value fit (with the far field's), policy maps | {s['seconds']['mdp_solve']:.2f}, {s['seconds']['cycle']:.4f}, {s['seconds']['value']:.2f}, {s['seconds']['policies']:.1f} |",
     ]
     return "\n".join(rows)
 

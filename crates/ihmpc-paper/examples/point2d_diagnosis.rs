@@ -220,6 +220,7 @@ fn main() -> anyhow::Result<()> {
             value: model,
             weights: &weights,
             hessian_scale: scale,
+            soft_phase: None,
         };
         let objective = |x: &Vector<2>, us: &[f64]| {
             let (mut x, mut j) = (*x, 0.0);

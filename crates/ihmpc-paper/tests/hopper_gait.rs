@@ -367,6 +367,7 @@ fn scaled_terminal_matches_its_derivatives_and_the_value_on_the_cycle() {
         value,
         weights: &weights,
         hessian_scale: s,
+        soft_phase: None,
     };
     let x0 = value.states[20];
     let (c1, g1, _) = t(1.0).quadratize(&x0);

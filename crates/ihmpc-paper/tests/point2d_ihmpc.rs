@@ -25,7 +25,8 @@ fn horizon_12_is_limited_by_the_terminal_models_far_from_the_cycle() {
     let sol = &stage.solution;
     let grid = sol.grid;
     let (cycle, _) = run_cycle(&config).unwrap();
-    let model = run_value(&config, &cycle).unwrap().model;
+    let stage_value = run_value(&config, &cycle).unwrap();
+    let model = stage_value.model.clone();
     let h = 12;
 
     let quadratic = ihmpc_policy_grid(&config, &grid, &model, h).unwrap();
@@ -86,4 +87,30 @@ fn horizon_12_is_limited_by_the_terminal_models_far_from_the_cycle() {
         a_quadratic < a_exact - 0.05,
         "quadratic {a_quadratic}, exact {a_exact}"
     );
+
+    // The far field fitted to the planner's closed loop (beyond the paper) closes most of the
+    // gap. Measured: 95.9% overall; 99.0% (< 0.5), 92.9% (0.5-1.0), 94.4% (1.0-1.5).
+    let far = stage_value.terminal_model();
+    assert!(!far.far.is_empty() && far.far.iter().all(|b| *b >= 0.0));
+    let with_far = ihmpc_policy_grid(&config, &grid, far, h).unwrap();
+    let a_far = mdp::policy_agreement(&sol.policy, &with_far, range, AGREEMENT_FRACTION).unwrap();
+    let far_bands = agreement_by_distance(
+        &sol.policy,
+        &with_far,
+        &distance,
+        &DISTANCE_BANDS,
+        range,
+        AGREEMENT_FRACTION,
+    )
+    .unwrap();
+    assert!(
+        a_far > a_quadratic + 0.05 && a_far > 0.94,
+        "far field {a_far}, quadratic {a_quadratic}"
+    );
+    for b in 1..3 {
+        assert!(
+            far_bands[b].agreement > bands[b].agreement + 0.04,
+            "{far_bands:?} {bands:?}"
+        );
+    }
 }

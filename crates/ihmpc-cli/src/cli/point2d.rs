@@ -54,9 +54,23 @@ pub struct Point2dArgs {
     /// Control bound: u in [-u_max, u_max].
     #[arg(long, default_value_t = 3.0)]
     u_max: f64,
+    /// Terminal cost of the IHMPC policies: `far-field`, the paper's quadratic models with the
+    /// far field fitted to the closed loop (beyond the paper; the policies with the paper's
+    /// models alone are made too, for comparison), or `paper`, the quadratic models alone.
+    #[arg(long, value_enum, default_value_t = TerminalArg::FarField)]
+    terminal: TerminalArg,
     /// Hide progress bars.
     #[arg(long)]
     quiet: bool,
+}
+
+/// `--terminal`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TerminalArg {
+    /// The quadratic models with the fitted far field.
+    FarField,
+    /// The paper's quadratic models alone.
+    Paper,
 }
 
 /// Run `ihmpc point2d`.
@@ -79,6 +93,9 @@ pub fn run_point2d(args: Point2dArgs) -> anyhow::Result<()> {
     config.horizons = args.horizons;
     config.period_steps = args.period;
     config.progress = !args.quiet;
+    if args.terminal == TerminalArg::Paper {
+        config.far_field = None;
+    }
     config.validate().context("invalid options")?;
     let summary = run(&config, &args.out, &super::new_run()).context("point2d experiment failed")?;
     println!("{}", serde_json::to_string_pretty(&summary)?);

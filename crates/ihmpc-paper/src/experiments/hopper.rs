@@ -1021,6 +1021,7 @@ pub fn planner_curvature(
         value,
         weights: &weights,
         hessian_scale: scale,
+        soft_phase: None,
     };
     let n = value.len();
     let u0: Vec<f64> = (0..hz)

@@ -19,6 +19,7 @@
 use crate::mdp::{self, CycleDistance, Grid2, MdpCycle, MdpSettings, MdpSolution};
 use crate::plot::policy::{CycleOverlay, draw_policy_panels};
 use crate::systems::point2d::{DEFAULT_PERIOD_STEPS, Point2d};
+use ihmpc::controller::far_field::{self, FarFieldOptions, FarFieldRound};
 use ihmpc::controller::{Ihmpc, IhmpcOptions, Terminal};
 use ihmpc::cycle::{self, CycleOptions, LimitCycle, Ring};
 use ihmpc::ddp::{ControlLimits, DdpOptions};
@@ -57,6 +58,13 @@ pub struct Point2dConfig {
     pub cycle_max_steps: usize,
     /// Show progress bars.
     pub progress: bool,
+    /// The far field of the terminal cost (beyond the paper, `ihmpc::controller::far_field`),
+    /// fitted to the closed loop of the planner of horizon [`Point2dConfig::far_field_horizon`];
+    /// `None`: the paper's quadratic models alone. With it, the policy maps are also made
+    /// with the paper's models, for comparison.
+    pub far_field: Option<FarFieldOptions>,
+    /// Horizon of the planner whose closed loop the far field is fitted to.
+    pub far_field_horizon: usize,
 }
 
 impl Default for Point2dConfig {
@@ -75,6 +83,8 @@ impl Default for Point2dConfig {
             cycle_start: [1.0, 0.0],
             cycle_max_steps: 30_000,
             progress: true,
+            far_field: Some(FarFieldOptions::default()),
+            far_field_horizon: 12,
         }
     }
 }
@@ -110,6 +120,12 @@ impl Point2dConfig {
         }
         if self.cycle_max_steps < 10 {
             return Err(Error::invalid("cycle_max_steps", "must be at least 10"));
+        }
+        if let Some(f) = &self.far_field {
+            f.validate()?;
+        }
+        if !(1..=1000).contains(&self.far_field_horizon) {
+            return Err(Error::invalid("far_field_horizon", "must be between 1 and 1000"));
         }
         Ok(())
     }
@@ -265,8 +281,18 @@ pub struct ValueStage {
     pub backward_convexified: FitReport,
     /// Mismatch of the least-squares fit.
     pub least_squares: FitReport,
-    /// Wall-clock seconds of both fits.
+    /// The least-squares models with the far field fitted (the policies' terminal cost), if
+    /// [`Point2dConfig::far_field`].
+    pub far_field: Option<(ValueModel<Const<2>, Const<1>>, Vec<FarFieldRound>)>,
+    /// Wall-clock seconds of the fits.
     pub seconds: f64,
+}
+
+impl ValueStage {
+    /// The value model of the policies' terminal cost: with the far field if fitted.
+    pub fn terminal_model(&self) -> &ValueModel<Const<2>, Const<1>> {
+        self.far_field.as_ref().map_or(&self.model, |(m, _)| m)
+    }
 }
 
 /// Stage 3: the value function around the cycle, by cyclic backward integration and by least
@@ -286,11 +312,20 @@ pub fn run_value(config: &Point2dConfig, cycle: &LimitCycle<Const<2>, Const<1>>)
         value::backward_integration(&config.problem, &config.problem, cycle, &convex)?;
     let (model, least_squares) =
         value::least_squares(&config.problem, &config.problem, cycle, Some(&start), &exact)?;
+    let far_field = match &config.far_field {
+        Some(options) => {
+            let mut planner = policy_planner(config, &model, config.far_field_horizon)?;
+            let rounds = far_field::fit(&mut planner, &config.problem, options)?;
+            Some((planner.value().clone(), rounds))
+        }
+        None => None,
+    };
     Ok(ValueStage {
         model,
         backward: plain.map(|(_, r)| r).map_err(|e| e.to_string()),
         backward_convexified: convex_report,
         least_squares,
+        far_field,
         seconds: t.elapsed().as_secs_f64(),
     })
 }
@@ -328,8 +363,21 @@ pub fn ihmpc_policy_grid(
     value: &ValueModel<Const<2>, Const<1>>,
     horizon: usize,
 ) -> Result<Vec<f64>> {
+    ihmpc_policy_grid_with(config, grid, value, horizon, None)
+}
+
+/// [`ihmpc_policy_grid`] with the terminal cost's phase chosen softly
+/// ([`ihmpc::controller::SoftPhase`]; `None`: the nearest cycle point).
+pub fn ihmpc_policy_grid_with(
+    config: &Point2dConfig,
+    grid: &Grid2,
+    value: &ValueModel<Const<2>, Const<1>>,
+    horizon: usize,
+    soft: Option<ihmpc::controller::SoftPhase>,
+) -> Result<Vec<f64>> {
     // Validate once; workers then clone a planner that is known to build.
-    let planner = policy_planner(config, value, horizon)?;
+    let mut planner = policy_planner(config, value, horizon)?;
+    planner.set_soft_phase(soft)?;
     let (lo, hi) = (config.problem.u_min, config.problem.u_max);
     Ok(evaluate_policy_grid_with(
         grid,
@@ -570,6 +618,20 @@ pub struct ValueSummary {
     pub backward_integration_convexified: FitReport,
     /// Least-squares minimisation of the backward-step mismatch, started from the above.
     pub least_squares: FitReport,
+    /// The far field of the terminal cost (beyond the paper), if fitted.
+    #[serde(default)]
+    pub far_field: Option<FarFieldSummary>,
+}
+
+/// The far field's fit in the summary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FarFieldSummary {
+    /// Horizon of the planner whose closed loop it was fitted to.
+    pub horizon: usize,
+    /// The fit's settings.
+    pub options: FarFieldOptions,
+    /// Each round's report.
+    pub rounds: Vec<FarFieldRound>,
 }
 
 /// `summary.json`.
@@ -594,6 +656,17 @@ pub struct Summary {
     /// [`DISTANCE_BANDS`] ([`agreement_by_distance`]); keys as `policy_agreement`, computed
     /// policies only.
     pub policy_agreement_by_distance: BTreeMap<String, Vec<AgreementBand>>,
+    /// The terminal cost of the IHMPC policies: `far_field` or `paper` (the quadratic models
+    /// alone).
+    #[serde(default)]
+    pub terminal: String,
+    /// With the far field: the IHMPC policies' agreement with the paper's quadratic models as
+    /// terminal cost instead (keys `ihmpc_h{H}`), for comparison; empty otherwise.
+    #[serde(default)]
+    pub policy_agreement_paper_terminal: BTreeMap<String, f64>,
+    /// The same by distance from the cycle.
+    #[serde(default)]
+    pub policy_agreement_by_distance_paper_terminal: BTreeMap<String, Vec<AgreementBand>>,
     /// Wall-clock seconds per stage (`mdp` with `mdp_solve` its solve alone, `cycle`,
     /// `value`, `policies`, `figure`, `total`).
     pub seconds: BTreeMap<String, f64>,
@@ -665,7 +738,7 @@ fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary>
     let tp = Instant::now();
     let mut policies = BTreeMap::new();
     policies.insert("mdp".to_string(), sol.policy.clone());
-    let model = &value_stage.model;
+    let model = value_stage.terminal_model();
     let weights = model.default_weights();
     let (lo, hi) = (config.problem.u_min, config.problem.u_max);
     policies.insert(
@@ -679,6 +752,24 @@ fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary>
         seconds.insert(format!("policy_ihmpc_h{h}"), t.elapsed().as_secs_f64());
         pb.finish_and_clear();
         policies.insert(format!("ihmpc_h{h}"), p);
+    }
+    let mut paper_policies = BTreeMap::new();
+    if value_stage.far_field.is_some() {
+        for &h in &config.horizons {
+            let pb = bar(
+                config,
+                1,
+                &format!("IHMPC policy map, horizon {h}, paper's terminal cost"),
+            );
+            let t = Instant::now();
+            let p = ihmpc_policy_grid(config, &sol.grid, &value_stage.model, h)?;
+            seconds.insert(
+                format!("policy_ihmpc_h{h}_paper_terminal"),
+                t.elapsed().as_secs_f64(),
+            );
+            pb.finish_and_clear();
+            paper_policies.insert(format!("ihmpc_h{h}"), p);
+        }
     }
     seconds.insert("policies".to_string(), tp.elapsed().as_secs_f64());
     let mut agreement = BTreeMap::new();
@@ -703,6 +794,24 @@ fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary>
             )?;
             by_distance.insert(name.clone(), bands);
         }
+    }
+
+    let mut paper_agreement = BTreeMap::new();
+    let mut paper_by_distance = BTreeMap::new();
+    for (name, p) in &paper_policies {
+        paper_agreement.insert(
+            name.clone(),
+            mdp::policy_agreement(&sol.policy, p, range, AGREEMENT_FRACTION)?,
+        );
+        let bands = agreement_by_distance(
+            &sol.policy,
+            p,
+            &distance,
+            &DISTANCE_BANDS,
+            range,
+            AGREEMENT_FRACTION,
+        )?;
+        paper_by_distance.insert(name.clone(), bands);
     }
 
     let tf = Instant::now();
@@ -783,7 +892,22 @@ fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary>
             backward_integration: value_stage.backward.clone(),
             backward_integration_convexified: value_stage.backward_convexified.clone(),
             least_squares: value_stage.least_squares.clone(),
+            far_field: value_stage.far_field.as_ref().zip(config.far_field.as_ref()).map(
+                |((_, rounds), o)| FarFieldSummary {
+                    horizon: config.far_field_horizon,
+                    options: o.clone(),
+                    rounds: rounds.clone(),
+                },
+            ),
         }),
+        terminal: if value_stage.far_field.is_some() {
+            "far_field"
+        } else {
+            "paper"
+        }
+        .to_string(),
+        policy_agreement_paper_terminal: paper_agreement,
+        policy_agreement_by_distance_paper_terminal: paper_by_distance,
         policy_agreement: agreement,
         policy_agreement_by_distance: by_distance,
         seconds,

@@ -20,6 +20,11 @@
 //! and gradient on the cycle are unchanged, so the cycle's controls stay stationary, while plans
 //! that end away from the cycle are penalised more, which restores a minimum there.
 //!
+//! **Far field** (beyond the paper): with [`crate::value::ValueModel::far`] set, the model of
+//! `i*` gets the term `beta(i*) s^2`, `s = 1/2 dx^T W dx` in the metric of the nearest-point
+//! search, which leaves the value, gradient and Hessian on the cycle unchanged and raises the
+//! terminal cost away from it ([`far_field`] fits the coefficients).
+//!
 //! **Planner contract** (as in MuJoCo MPC): [`Ihmpc::plan`] performs one warm-started
 //! improvement within an iteration and time budget and leaves a policy — nominal states and
 //! controls plus feedback gains — from which [`Ihmpc::action`] reads the control to apply. The
@@ -30,6 +35,7 @@
 //! from the phase nearest to the state, open loop.
 
 pub mod closed_loop;
+pub mod far_field;
 
 use crate::ddp::{Ddp, DdpOptions, SolveSummary, WarmStart};
 use crate::error::{Error, Result};
@@ -51,24 +57,68 @@ where
     pub weights: &'a VectorOf<X>,
     /// Factor applied to the Hessians `V~xx(i)` ([`IhmpcOptions::terminal_hessian_scale`]).
     pub hessian_scale: f64,
+    /// A soft minimum over the phases near `i*` instead of the model of `i*` alone
+    /// ([`SoftPhase`]; `None`: the paper's nearest point).
+    pub soft_phase: Option<SoftPhase>,
+}
+
+/// A smooth choice of phase for the terminal cost (beyond the paper): the soft minimum
+/// `m - tau ln sum_i exp(-(V_i(x) - m) / tau)`, `m = min_i V_i(x)`, of the models `V_i` of the
+/// `2 window + 1` phases around the nearest point `i*`. Its gradient is the softmax-weighted
+/// mean of theirs; its Hessian the weighted mean of theirs (the exact Hessian's negative
+/// covariance term left out, as Gauss-Newton leaves out curvature, so that it stays a sum of
+/// the models' Hessians). As `tau -> 0` it is the minimum over the window, and the terminal
+/// cost no longer jumps when `i*` changes.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SoftPhase {
+    /// Phases on each side of `i*`.
+    pub window: usize,
+    /// Temperature `tau > 0` (units of cost).
+    pub temperature: f64,
 }
 
 impl<X: Dim, U: Dim> CycleTerminal<'_, X, U>
 where
     DefaultAllocator: Alloc<X, U>,
 {
-    /// Value, gradient and Hessian at `x` of the model of the nearest cycle point `i*`, with the
-    /// Hessian scaled: `v~(i*) + dx^T V~x(i*) + s/2 dx^T V~xx(i*) dx`.
+    /// Value, gradient and Hessian at `x` of the model of cycle point `i`, with the Hessian
+    /// scaled and the far field added: `v~(i) + dx^T V~x(i) + s/2 dx^T V~xx(i) dx + far(i)`.
+    fn point_model(&self, i: usize, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
+        let d = self.value.delta(i, x);
+        let mut h = &self.value.vxx[i] * self.hessian_scale;
+        let hd = &h * &d;
+        let mut v = self.value.v[i] + d.dot(&self.value.vx[i]) + 0.5 * d.dot(&hd);
+        let mut g = &self.value.vx[i] + hd;
+        v += self.value.far_field(i, &d, self.weights, &mut g, &mut h);
+        (v, g, h)
+    }
+
+    /// The terminal model at `x`: that of the nearest cycle point `i*`, or the soft minimum
+    /// around it ([`SoftPhase`]).
     fn model(&self, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
         let i = self.value.nearest(x, self.weights);
-        let d = self.value.delta(i, x);
-        let h = &self.value.vxx[i] * self.hessian_scale;
-        let hd = &h * &d;
-        (
-            self.value.v[i] + d.dot(&self.value.vx[i]) + 0.5 * d.dot(&hd),
-            &self.value.vx[i] + hd,
-            h,
-        )
+        let Some(soft) = self.soft_phase else {
+            return self.point_model(i, x);
+        };
+        let n = self.value.len();
+        let w = soft.window.min((n - 1) / 2);
+        let models: Vec<_> = (0..=2 * w)
+            .map(|k| self.point_model((i + n + k - w) % n, x))
+            .collect();
+        let m = models.iter().map(|t| t.0).fold(f64::INFINITY, f64::min);
+        let p: Vec<f64> = models
+            .iter()
+            .map(|t| (-(t.0 - m) / soft.temperature).exp())
+            .collect();
+        let z: f64 = p.iter().sum();
+        let (_, mut g, mut h) = self.point_model(i, x);
+        g.fill(0.0);
+        h.fill(0.0);
+        for (pk, (_, gk, hk)) in p.iter().zip(&models) {
+            g.axpy(pk / z, gk, 1.0);
+            h += hk * (pk / z);
+        }
+        (m - soft.temperature * z.ln(), g, h)
     }
 }
 
@@ -164,6 +214,7 @@ where
     dx: VectorOf<X>,
     init_rolled: bool,
     restart: bool,
+    soft_phase: Option<SoftPhase>,
 }
 
 /// The initial control sequences [`Ihmpc`] compares.
@@ -225,7 +276,23 @@ where
             value,
             warm: false,
             phase: 0,
+            soft_phase: None,
         })
+    }
+
+    /// Choose the terminal model's phase softly ([`SoftPhase`], beyond the paper) or, with
+    /// `None`, as the paper does (the nearest cycle point).
+    pub fn set_soft_phase(&mut self, soft: Option<SoftPhase>) -> Result<()> {
+        if let Some(s) = soft
+            && !(s.temperature.is_finite() && s.temperature > 0.0)
+        {
+            return Err(Error::invalid(
+                "soft_phase.temperature",
+                "must be finite and positive",
+            ));
+        }
+        self.soft_phase = soft;
+        Ok(())
     }
 
     /// Replace the metric weights of the nearest-cycle-point search.
@@ -241,6 +308,50 @@ where
             return Err(Error::invalid("weights", "must be finite and non-negative"));
         }
         self.weights = weights;
+        Ok(())
+    }
+
+    /// The metric weights of the nearest-cycle-point search.
+    pub fn weights(&self) -> &VectorOf<X> {
+        &self.weights
+    }
+
+    /// Set the far field of the value model ([`ValueModel::far`], [`ValueModel::far_cubic`];
+    /// module docs, "Far field"): per cycle point a finite `beta >= 0` (or none) and a finite
+    /// cubic vector of the state's size (or none).
+    pub fn set_far_field(&mut self, field: far_field::FarField<X>) -> Result<()> {
+        let n = self.value.len();
+        let nx = self.weights.len();
+        for (name, len) in [
+            ("far_field.quartic", field.quartic.len()),
+            ("far_field.cubic", field.cubic.len()),
+        ] {
+            if len != 0 && len != n {
+                return Err(Error::Dimension {
+                    field: name.into(),
+                    expected: n,
+                    got: len,
+                });
+            }
+        }
+        if field.quartic.iter().any(|b| !(b.is_finite() && *b >= 0.0)) {
+            return Err(Error::invalid(
+                "far_field.quartic",
+                "must be finite and non-negative",
+            ));
+        }
+        if field
+            .cubic
+            .iter()
+            .any(|c| c.len() != nx || !c.iter().all(|v| v.is_finite()))
+        {
+            return Err(Error::invalid(
+                "far_field.cubic",
+                format!("must be finite vectors of {nx} entries"),
+            ));
+        }
+        self.value.far = field.quartic;
+        self.value.far_cubic = field.cubic;
         Ok(())
     }
 
@@ -392,6 +503,7 @@ where
             value: &self.value,
             weights: &self.weights,
             hessian_scale: self.hessian_scale,
+            soft_phase: self.soft_phase,
         }
     }
 
@@ -402,6 +514,7 @@ where
                     value: &self.value,
                     weights: &self.weights,
                     hessian_scale: self.hessian_scale,
+                    soft_phase: self.soft_phase,
                 };
                 self.ddp.solve(&self.dynamics, &self.cost, &t, x, warm)
             }

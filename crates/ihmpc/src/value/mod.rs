@@ -156,6 +156,19 @@ where
     /// Angle coordinates (period `2 pi`) whose differences [`ValueModel::delta`] wraps.
     #[serde(default)]
     pub periodic: Vec<usize>,
+    /// Far-field coefficients `beta(i) >= 0`, one per cycle point, or empty for the paper's
+    /// quadratic models alone. Beyond the paper: [`ValueModel::far_field`] adds
+    /// `beta(i) s^2`, `s = 1/2 dx^T W dx`, to the model of point `i`, so that the terminal
+    /// cost keeps the quadratic model on the cycle and rises faster than it away from the
+    /// cycle, as the value of a quartic cost or of saturated controls does
+    /// ([`crate::controller::far_field`] fits them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub far: Vec<f64>,
+    /// Far-field cubic coefficients `c(i)`, one vector per cycle point, or empty: the term
+    /// `s (c(i) . dx)`, which lets the far field rise faster on one side of the cycle than on
+    /// the other ([`ValueModel::far_field`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub far_cubic: Vec<VectorOf<X>>,
 }
 
 impl<X: Dim, U: Dim> ValueModel<X, U>
@@ -278,6 +291,47 @@ where
         w
     }
 
+    /// The far-field term of point `i` at the difference `d = x - x(i)` ([`ValueModel::delta`])
+    /// in the metric `W = diag(weights)`: `beta(i) s^2 + s (c(i) . d)` with `s = 1/2 d^T W d`
+    /// ([`ValueModel::far`], [`ValueModel::far_cubic`]), its gradient added to `grad` and the
+    /// positive semi-definite part of its Hessian (that of the quartic) to `hess`; returns the
+    /// value. Zero when both are empty. Beyond the paper
+    /// (module [`crate::controller::far_field`]).
+    pub fn far_field(
+        &self,
+        i: usize,
+        d: &VectorOf<X>,
+        weights: &VectorOf<X>,
+        grad: &mut VectorOf<X>,
+        hess: &mut MatrixOf<X, X>,
+    ) -> f64 {
+        let beta = self.far.get(i).copied().unwrap_or(0.0);
+        let cubic = self.far_cubic.get(i);
+        if beta == 0.0 && cubic.is_none() {
+            return 0.0;
+        }
+        let n = d.len();
+        let sv = 0.5 * (0..n).map(|j| weights[j] * d[j] * d[j]).sum::<f64>();
+        let cd = cubic.map_or(0.0, |c| c.dot(d));
+        // beta s^2 + s (c . d): gradient (2 beta s + c . d) W d + s c (exact); Hessian the
+        // quartic's, 2 beta (W d d^T W + s W), positive semi-definite. The cubic's own
+        // Hessian, (c . d) W + W d c^T + c d^T W, is indefinite and left out, as Gauss-Newton
+        // leaves out curvature: with it the planner's terminal Newton steps leave the cycle
+        // on the side the cubic lowers (docs/point2d.md, "Far field").
+        let a = 2.0 * beta * sv + cd;
+        for j in 0..n {
+            let wdj = weights[j] * d[j];
+            let cj = cubic.map_or(0.0, |c| c[j]);
+            grad[j] += a * wdj + sv * cj;
+            for k in 0..n {
+                let wdk = weights[k] * d[k];
+                hess[(j, k)] += 2.0 * beta * wdj * wdk;
+            }
+            hess[(j, j)] += 2.0 * beta * sv * weights[j];
+        }
+        beta * sv * sv + sv * cd
+    }
+
     /// The locally-linear feedback policy of Fig. 3B at `x`: `u(i*) + K(i*) (x - x(i*))` with
     /// `i*` the nearest cycle point.
     pub fn linear_feedback(&self, x: &VectorOf<X>, weights: &VectorOf<X>) -> VectorOf<U> {
@@ -314,7 +368,11 @@ struct Kinds<'a> {
 impl Kinds<'_> {
     #[inline]
     fn is(&self, mask: u64, list: &[usize], j: usize) -> bool {
-        if j < 64 { mask >> j & 1 == 1 } else { list.contains(&j) }
+        if j < 64 {
+            mask >> j & 1 == 1
+        } else {
+            list.contains(&j)
+        }
     }
 }
 
@@ -670,6 +728,8 @@ where
         gains,
         invariant: options.invariant.clone(),
         periodic: options.periodic.clone(),
+        far: Vec::new(),
+        far_cubic: Vec::new(),
     }
 }
 
@@ -899,7 +959,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{Matrix, Vector};
+    use crate::model::{Const, Matrix, Vector};
 
     #[test]
     fn constant_terms_satisfy_bellman_along_the_cycle() {
@@ -916,7 +976,21 @@ mod tests {
     #[test]
     fn the_floor_is_f64_floor() {
         for v in [
-            0.0, 0.3, 0.5, 0.99999, 1.0, 2.5, -0.3, -0.5, -1.0, -1.5, -2.0, 1e15, -1e15 - 0.5, 4e15 + 0.5, 1e300,
+            0.0,
+            0.3,
+            0.5,
+            0.99999,
+            1.0,
+            2.5,
+            -0.3,
+            -0.5,
+            -1.0,
+            -1.5,
+            -2.0,
+            1e15,
+            -1e15 - 0.5,
+            4e15 + 0.5,
+            1e300,
             -1e300,
         ] {
             assert_eq!(floor(v).to_bits(), v.floor().to_bits(), "{v}");
@@ -942,6 +1016,8 @@ mod tests {
             gains: vec![Matrix::<1, 3>::zeros(); n],
             invariant: vec![0],
             periodic: vec![2],
+            far: Vec::new(),
+            far_cubic: Vec::new(),
             states,
         };
         for _ in 0..500 {
@@ -954,6 +1030,63 @@ mod tests {
                 .0;
             assert_eq!(m.nearest(&x, &w), full);
         }
+    }
+
+    #[test]
+    fn the_far_field_gradient_is_exact_and_its_hessian_the_quartics() {
+        let n = 3;
+        let mut m = ValueModel {
+            states: vec![
+                Vector::<2>::new(1.0, 0.0),
+                Vector::<2>::new(0.0, 1.0),
+                Vector::<2>::new(-1.0, 0.0),
+            ],
+            controls: vec![Vector::<1>::zeros(); n],
+            shift: Vector::<2>::zeros(),
+            average_cost: 0.0,
+            v: vec![0.0; n],
+            vx: vec![Vector::<2>::zeros(); n],
+            vxx: vec![Matrix::<2, 2>::zeros(); n],
+            gains: vec![Matrix::<1, 2>::zeros(); n],
+            invariant: vec![],
+            periodic: vec![],
+            far: vec![0.7, 0.0, 1.3],
+            far_cubic: vec![Vector::<2>::new(0.4, -0.9); n],
+        };
+        let w = Vector::<2>::new(2.0, 0.5);
+        let f = |m: &ValueModel<Const<2>, Const<1>>, d: &Vector<2>| {
+            m.far_field(0, d, &w, &mut Vector::<2>::zeros(), &mut Matrix::<2, 2>::zeros())
+        };
+        let d = Vector::<2>::new(0.3, -0.8);
+        let (mut g, mut h) = (Vector::<2>::zeros(), Matrix::<2, 2>::zeros());
+        let v = m.far_field(0, &d, &w, &mut g, &mut h);
+        let s = 0.5 * (2.0 * 0.09 + 0.5 * 0.64);
+        assert!((v - (0.7 * s * s + s * (0.4 * 0.3 + 0.9 * 0.8))).abs() < 1e-14);
+        for j in 0..2 {
+            let e = Vector::<2>::from_fn(|i, _| if i == j { 1e-6 } else { 0.0 });
+            let fd = (f(&m, &(d + e)) - f(&m, &(d - e))) / 2e-6;
+            assert!((fd - g[j]).abs() < 1e-8, "{fd} {}", g[j]);
+        }
+        // The Hessian is the quartic's alone: the exact Hessian of beta s^2 (no cubic).
+        m.far_cubic.clear();
+        for j in 0..2 {
+            let e = Vector::<2>::from_fn(|i, _| if i == j { 1e-5 } else { 0.0 });
+            let grad = |d: &Vector<2>| {
+                let mut g = Vector::<2>::zeros();
+                m.far_field(0, d, &w, &mut g, &mut Matrix::<2, 2>::zeros());
+                g
+            };
+            let fd = (grad(&(d + e)) - grad(&(d - e))) / 2e-5;
+            for i in 0..2 {
+                assert!((fd[i] - h[(i, j)]).abs() < 1e-7, "{} {}", fd[i], h[(i, j)]);
+            }
+        }
+        assert!(h.symmetric_eigenvalues().min() >= -1e-12);
+        // Without coefficients the term is zero and adds nothing.
+        m.far.clear();
+        let (mut g0, mut h0) = (Vector::<2>::zeros(), Matrix::<2, 2>::zeros());
+        assert_eq!(m.far_field(0, &d, &w, &mut g0, &mut h0), 0.0);
+        assert_eq!((g0, h0), (Vector::<2>::zeros(), Matrix::<2, 2>::zeros()));
     }
 
     #[test]
