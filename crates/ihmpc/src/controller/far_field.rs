@@ -12,8 +12,8 @@
 //!    [`FarFieldOptions::radii`], in seeded directions ([`sample_starts`]);
 //! 2. from each, the closed loop of the planner for [`FarFieldOptions::steps`] steps, its
 //!    relative value `sum_t (l(x_t, u_t) - c) + V~(x_T)` (§V: costs above the cycle's average
-//!    `c`, closed by the terminal model where the run ends, near the cycle)
-//!    ([`closed_loop_value`]);
+//!    `c`, closed by the terminal model where the run ends), kept only if the run ended within
+//!    [`FarFieldOptions::end_radius`] of the cycle ([`closed_loop_value`]);
 //! 3. per point, the least-squares coefficient of `s^2` for what the quadratic model leaves
 //!    unexplained, pooled over a window of neighbouring phases and floored at zero
 //!    ([`fit_coefficients`]);
@@ -46,6 +46,9 @@ pub struct FarFieldOptions {
     pub seed: u64,
     /// Fit the cubic term `s (c(i) . dx)` beside `beta(i) s^2`.
     pub cubic: bool,
+    /// A run counts only if it ends within this distance of the cycle (in the metric `W`):
+    /// the value of a run that did not return is not a value of the task.
+    pub end_radius: f64,
 }
 
 impl Default for FarFieldOptions {
@@ -58,6 +61,7 @@ impl Default for FarFieldOptions {
             window: 3,
             seed: 1,
             cubic: true,
+            end_radius: 0.5,
         }
     }
 }
@@ -69,6 +73,12 @@ impl FarFieldOptions {
             return Err(Error::invalid(
                 "far_field.radii",
                 "must be a non-empty list of positive distances",
+            ));
+        }
+        if !(self.end_radius.is_finite() && self.end_radius > 0.0) {
+            return Err(Error::invalid(
+                "far_field.end_radius",
+                "must be finite and positive",
             ));
         }
         for (name, v, max) in [
@@ -145,12 +155,14 @@ where
 /// The relative value of the planner's closed loop from `start` on `plant` over `steps` steps:
 /// `sum_t (l(x_t, u_t) - c) + V~(x_T)` with the planner's running cost `l`, the cycle's average
 /// cost `c` and its terminal cost `V~` at the last state; `None` if the run diverged, a plan
-/// failed, or the value is not finite.
+/// failed, the last state is farther than `end_radius` from the cycle in the planner's metric
+/// `W` (`sqrt(dx^T W dx)` to the nearest point), or the value is not finite.
 pub fn closed_loop_value<D, C, X: Dim, U: Dim>(
     planner: &mut Ihmpc<D, C, X, U>,
     plant: &impl Dynamics<X, U>,
     start: &VectorOf<X>,
     steps: usize,
+    end_radius: f64,
 ) -> Result<Option<f64>>
 where
     D: Dynamics<X, U>,
@@ -171,6 +183,17 @@ where
         .map(|(x, u)| planner.cost.cost(x, u) - c)
         .sum();
     let last = &rec.states[rec.states.len() - 1];
+    let i = planner.value.nearest(last, &planner.weights);
+    let d = planner.value.delta(i, last);
+    let dist = d
+        .iter()
+        .zip(planner.weights.iter())
+        .map(|(a, w)| w * a * a)
+        .sum::<f64>()
+        .sqrt();
+    if dist.is_nan() || dist > end_radius {
+        return Ok(None);
+    }
     let total = running + crate::model::TerminalCost::cost(&planner.terminal_cost(), last);
     Ok(total.is_finite().then_some(total))
 }
@@ -309,7 +332,7 @@ where
     for _ in 0..options.rounds {
         let mut samples = Vec::with_capacity(starts.len());
         for x in &starts {
-            if let Some(v) = closed_loop_value(planner, plant, x, options.steps)? {
+            if let Some(v) = closed_loop_value(planner, plant, x, options.steps, options.end_radius)? {
                 samples.push((x.clone(), v));
             }
         }

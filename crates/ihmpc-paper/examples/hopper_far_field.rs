@@ -1,0 +1,128 @@
+//! The far-field terminal values (beyond the paper, `ihmpc::controller::far_field`) on the
+//! hopper: for each terminal Hessian factor, the far field is fitted to the closed loop of the
+//! hopper's IHMPC on the experiments' plant, then the recovery starts of the pipeline, the
+//! steady run from the cycle and the 80 cm top segment (runs from the cycle and from seeded
+//! starts) are run with the paper's models and with the far field.
+//!
+//! `cargo run --release --example hopper_far_field`
+//!
+//! Environment: `FACTORS=1,100` (terminal Hessian factors), `TRIALS=60` (recovery starts, the
+//! pipeline's distribution and seed), `TOP_TRIALS=30` (80 cm starts), `RADII=0.5,1,1.5,2`,
+//! `DIRECTIONS=2`, `ROUNDS=1`, `CUBIC=1`.
+
+use ihmpc::controller::Ihmpc;
+use ihmpc::controller::far_field::{self, FarFieldOptions};
+use ihmpc_paper::experiments::hopper_pipeline::{self as hp, PipelineConfig};
+use ihmpc_paper::experiments::hopper_trials::{self as ht, Controller, Criterion};
+use ihmpc_paper::systems::hopper::{Hopper, HopperCost};
+use rayon::prelude::*;
+use std::time::Instant;
+
+#[path = "support/env.rs"]
+mod env;
+use env::env_list;
+
+fn main() -> anyhow::Result<()> {
+    let factors: Vec<f64> = env_list("FACTORS", vec![1.0, 100.0])?;
+    let trials: usize = env_list("TRIALS", vec![60])?[0];
+    let top_trials: usize = env_list("TOP_TRIALS", vec![30])?[0];
+    let options = FarFieldOptions {
+        radii: env_list("RADII", vec![0.5, 1.0, 1.5, 2.0])?,
+        directions: env_list("DIRECTIONS", vec![2])?[0],
+        rounds: env_list("ROUNDS", vec![1])?[0],
+        cubic: env_list("CUBIC", vec![1])?[0] == 1,
+        ..FarFieldOptions::default()
+    };
+    let config = PipelineConfig::default();
+    let (gait, fit) = hp::offline(&config.gait)?;
+    let plant = config.plant.plant(gait.hopper.config())?;
+    let mut top = gait.hopper.config().clone();
+    top.top_length = Some(0.8);
+    let top_plant = Hopper::new(top)?;
+    let starts = ht::recovery_starts(
+        &gait.hopper,
+        &gait.cycle.states,
+        &config.starts,
+        trials,
+        config.seed,
+    )?;
+    let top_starts = ht::recovery_starts(
+        &gait.hopper,
+        &gait.cycle.states,
+        &config.starts,
+        top_trials,
+        config.seed,
+    )?;
+    let criterion = Criterion::for_gait(&gait);
+    let me_criterion = Criterion::for_model_error(&gait);
+    let steps = ht::run_steps(
+        "recovery_seconds",
+        config.recovery_seconds,
+        gait.hopper.time_step(),
+    )?;
+    let limits = gait.hopper.config().torque_limit.value();
+    let planner = |scale: f64,
+                   value: &ihmpc::value::ValueModel<_, _>|
+     -> anyhow::Result<Ihmpc<Hopper, HopperCost, _, _>> {
+        let mut o = ht::planner_options(Controller::Ihmpc, config.horizon);
+        o.terminal_hessian_scale = scale;
+        if let Some(t) = limits {
+            o.ddp.limits = Some(ihmpc::ddp::ControlLimits::new(
+                ihmpc::model::Vector::<2>::from_element(-t),
+                ihmpc::model::Vector::<2>::from_element(t),
+            )?);
+        }
+        Ok(Ihmpc::new(
+            gait.hopper.clone(),
+            gait.cost.clone(),
+            value.clone(),
+            o,
+        )?)
+    };
+    for &scale in &factors {
+        let t = Instant::now();
+        let mut p = planner(scale, &fit.value)?;
+        let rounds = far_field::fit(&mut p, &plant, &options)?;
+        let far = p.value().clone();
+        println!(
+            "factor {scale}: far field fitted in {:.1} s: {}",
+            t.elapsed().as_secs_f64(),
+            serde_json::to_string(&rounds)?
+        );
+        for (name, value) in [("paper", &fit.value), ("far_field", &far)] {
+            let run_from = |plant: &Hopper, crit: &Criterion, x: &ihmpc::model::Vector<10>, n: usize| {
+                let mut p = planner(scale, value)?;
+                let run = ht::simulate(&mut p, plant, x, n, &[])?;
+                let cost = HopperCost {
+                    hopper: plant.clone(),
+                    ..gait.cost.clone()
+                };
+                anyhow::Ok(ht::judge(plant, &cost, value, &run, crit))
+            };
+            let rec: Vec<_> = starts
+                .par_iter()
+                .map(|s| run_from(&plant, &criterion, &s.vector(), steps))
+                .collect::<anyhow::Result<_>>()?;
+            let ok = rec.iter().filter(|o| o.success).count();
+            let steady = run_from(&plant, &criterion, &gait.cycle.states[0], 1500)?;
+            let top_rec: Vec<_> = top_starts
+                .par_iter()
+                .map(|s| run_from(&top_plant, &me_criterion, &s.vector(), steps))
+                .collect::<anyhow::Result<_>>()?;
+            let top_ok = top_rec.iter().filter(|o| o.success).count();
+            let top_cycle = run_from(&top_plant, &me_criterion, &gait.cycle.states[0], 1500)?;
+            println!(
+                "factor {scale} {name}: recovery {ok}/{} | steady: success {} speed {:.3} cost {:.2} | \
+                 80 cm: {top_ok}/{} starts hop, from the cycle {} ({})",
+                rec.len(),
+                steady.success,
+                steady.mean_speed,
+                steady.average_cost_window,
+                top_rec.len(),
+                top_cycle.success,
+                top_cycle.reason
+            );
+        }
+    }
+    Ok(())
+}
