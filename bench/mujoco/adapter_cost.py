@@ -6,7 +6,9 @@
 On gymnasium's Hopper-v5 model (its own hopper.xml, loaded from the installed package) and on
 the cart-pole of the package's tests: the median seconds of one step (`frame_skip` `mj_step`
 calls) by MuJoCo directly, by the adapter's step callable, and of a whole DDP iteration on a
-20-step horizon through the library (`ihmpc.ddp`, one iteration, derivatives included).
+20-step horizon through the library (`ihmpc.ddp`, one iteration, derivatives included), with
+the cost `x.x + u.u` as a Python callable (central differences) and as a declarative
+`ihmpc.Cost` (exact derivatives, no Python).
 """
 import argparse
 import json
@@ -78,6 +80,14 @@ def measure(name, m, frame_skip, repeats):
     us = np.zeros((20, m.nu))
     out["ddp_iteration_seconds_horizon_20"] = median_seconds(
         lambda: ihmpc.ddp(model, x, us, max_iterations=1), max(3, repeats // 100)
+    )
+    # The same cost, x.x + u.u, declarative (ihmpc.Cost): evaluated with exact derivatives and
+    # no call into Python.
+    terms = [{"kind": "quadratic", "state": i, "weight": 2.0} for i in range(model.nx)]
+    terms += [{"kind": "quadratic", "control": i, "weight": 2.0} for i in range(model.nu)]
+    declarative = ihmpc.mujoco.model(m, frame_skip=frame_skip, cost=ihmpc.Cost(model.nx, model.nu, terms))
+    out["ddp_iteration_seconds_horizon_20_declarative_cost"] = median_seconds(
+        lambda: ihmpc.ddp(declarative, x, us, max_iterations=1), max(3, repeats // 100)
     )
     out["adapter_over_mujoco_step"] = out["adapter_step_seconds"] / out["mujoco_step_seconds"]
     return out

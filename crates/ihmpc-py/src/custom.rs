@@ -8,7 +8,8 @@
 use crate::convert::{OrPyErr, array_rows, array_unchecked, rows_dyn, value_error, vector_dyn};
 use ihmpc::ddp::{Ddp, DdpOptions, MAX_DIMENSION, MAX_HORIZON, WarmStart};
 use ihmpc::model::{
-    CostQuadratic, Dyn, Dynamics, Linearization, MatrixOf, RunningCost, TerminalCost, VectorOf, fd,
+    Coordinate, CostQuadratic, Dyn, Dynamics, Linearization, MatrixOf, RunningCost, Term, TermCost, TermKind,
+    TerminalCost, VectorOf, fd,
 };
 use numpy::ndarray::Array3;
 use numpy::{IntoPyArray, PyArray1};
@@ -35,6 +36,8 @@ pub struct Model {
     pub(crate) nu: usize,
     step: Py<PyAny>,
     cost: Py<PyAny>,
+    /// The declarative cost, when `cost` is a [`Cost`]: evaluated without calling Python.
+    terms: Option<TermCost>,
     terminal: Option<Py<PyAny>>,
     jacobians: Option<Py<PyAny>>,
     cost_derivatives: Option<Py<PyAny>>,
@@ -67,9 +70,32 @@ impl Model {
             jacobians.filter(given),
             cost_derivatives.filter(given),
         );
+        let terms = match cost.cast::<Cost>() {
+            Ok(c) => {
+                let t = c.get().terms.clone();
+                if t.sizes() != (nx, nu) {
+                    return Err(value_error(
+                        "cost",
+                        format!(
+                            "the Cost was made for nx={}, nu={}, the model has nx={nx}, nu={nu}",
+                            t.sizes().0,
+                            t.sizes().1
+                        ),
+                    ));
+                }
+                if cost_derivatives.is_some() {
+                    return Err(value_error(
+                        "cost_derivatives",
+                        "a declarative Cost has exact derivatives; give no cost_derivatives",
+                    ));
+                }
+                Some(t)
+            }
+            Err(_) => None,
+        };
         for (name, f) in [
             ("step", Some(&step)),
-            ("cost", Some(&cost)),
+            ("cost", if terms.is_some() { None } else { Some(&cost) }),
             ("terminal", terminal.as_ref()),
             ("jacobians", jacobians.as_ref()),
             ("cost_derivatives", cost_derivatives.as_ref()),
@@ -85,6 +111,7 @@ impl Model {
             nu,
             step: step.unbind(),
             cost: cost.unbind(),
+            terms,
             terminal: terminal.map(Bound::unbind),
             jacobians: jacobians.map(Bound::unbind),
             cost_derivatives: cost_derivatives.map(Bound::unbind),
@@ -109,11 +136,18 @@ impl Model {
         self.jacobians.is_some()
     }
 
-    /// Whether the cost's derivatives come from ``cost_derivatives`` (otherwise central
-    /// differences).
+    /// Whether the cost's derivatives come from ``cost_derivatives`` or are exact (a
+    /// declarative :class:`Cost`), rather than central differences.
     #[getter]
     fn has_cost_derivatives(&self) -> bool {
-        self.cost_derivatives.is_some()
+        self.cost_derivatives.is_some() || self.terms.is_some()
+    }
+
+    /// Whether the running cost is a declarative :class:`Cost` (evaluated without calling
+    /// Python).
+    #[getter]
+    fn has_declarative_cost(&self) -> bool {
+        self.terms.is_some()
     }
 
     fn __repr__(&self) -> String {
@@ -126,6 +160,132 @@ impl Model {
             source(self.jacobians.is_some()),
             source(self.cost_derivatives.is_some()),
         )
+    }
+}
+
+/// A declarative running cost (eq. 2's ``l(x, u)``) for ``nx`` states and ``nu`` controls: a
+/// sum of terms on single coordinates, evaluated with exact derivatives and without calling
+/// Python. Pass it as the ``cost`` of :class:`Model`. Each term is a dict:
+///
+/// * ``{"kind": "quadratic", "state": j, "weight": w, "target": t}``: ``w/2 (x_j - t)^2``
+///   (``"control": j`` for ``u_j``; ``target`` defaults to 0);
+/// * ``{"kind": "linear", "state": j, "weight": w}``: ``w x_j`` (a reward is a negative
+///   weight);
+/// * ``{"kind": "bounds", "state": j, "weight": w, "lower": a, "upper": b}``: the smooth
+///   penalty ``w/2 (max(0, a - x_j)^2 + max(0, x_j - b)^2)``; either bound may be omitted.
+///
+/// An unknown kind or key, an index out of range or a bad number is a ``ValueError`` naming
+/// the term (``terms[k]``) and the key.
+#[pyclass(frozen, module = "ihmpc._ihmpc")]
+pub struct Cost {
+    terms: TermCost,
+}
+
+#[pymethods]
+impl Cost {
+    #[new]
+    fn new(nx: usize, nu: usize, terms: Vec<Bound<'_, PyDict>>) -> PyResult<Self> {
+        for (name, n) in [("nx", nx), ("nu", nu)] {
+            if n == 0 || n > MAX_DIMENSION {
+                return Err(value_error(
+                    name,
+                    format!("must be between 1 and {MAX_DIMENSION}, got {n}"),
+                ));
+            }
+        }
+        let mut out = Vec::with_capacity(terms.len());
+        for (k, d) in terms.iter().enumerate() {
+            let field = |key: &str| format!("terms[{k}].{key}");
+            let kind: String = match d.get_item("kind")? {
+                Some(v) => v
+                    .extract()
+                    .map_err(|_| value_error(&field("kind"), "must be a string"))?,
+                None => return Err(value_error(&field("kind"), "missing")),
+            };
+            let allowed: &[&str] = match kind.as_str() {
+                "quadratic" => &["kind", "state", "control", "weight", "target"],
+                "linear" => &["kind", "state", "control", "weight"],
+                "bounds" => &["kind", "state", "control", "weight", "lower", "upper"],
+                _ => {
+                    return Err(value_error(
+                        &field("kind"),
+                        format!("must be \"quadratic\", \"linear\" or \"bounds\", got {kind:?}"),
+                    ));
+                }
+            };
+            for key in d.keys() {
+                let key: String = key.extract()?;
+                if !allowed.contains(&key.as_str()) {
+                    return Err(value_error(
+                        &field(&key),
+                        format!("unknown key for a {kind} term"),
+                    ));
+                }
+            }
+            let number = |key: &str, default: Option<f64>| -> PyResult<f64> {
+                match d.get_item(key)? {
+                    Some(v) => v
+                        .extract::<f64>()
+                        .map_err(|_| value_error(&field(key), "must be a number")),
+                    None => default.ok_or_else(|| value_error(&field(key), "missing")),
+                }
+            };
+            let index = |key: &str| -> PyResult<Option<usize>> {
+                match d.get_item(key)? {
+                    Some(v) => {
+                        Ok(Some(v.extract::<usize>().map_err(|_| {
+                            value_error(&field(key), "must be a non-negative integer")
+                        })?))
+                    }
+                    None => Ok(None),
+                }
+            };
+            let on = match (index("state")?, index("control")?) {
+                (Some(j), None) => Coordinate::State(j),
+                (None, Some(j)) => Coordinate::Control(j),
+                _ => {
+                    return Err(value_error(
+                        &field("state"),
+                        "give exactly one of \"state\" and \"control\"",
+                    ));
+                }
+            };
+            let weight = number("weight", None)?;
+            let kind = match kind.as_str() {
+                "quadratic" => TermKind::Quadratic {
+                    weight,
+                    target: number("target", Some(0.0))?,
+                },
+                "linear" => TermKind::Linear { weight },
+                _ => TermKind::Bounds {
+                    weight,
+                    lower: number("lower", Some(f64::NEG_INFINITY))?,
+                    upper: number("upper", Some(f64::INFINITY))?,
+                },
+            };
+            out.push(Term { on, kind });
+        }
+        Ok(Cost {
+            terms: TermCost::new(nx, nu, out).py()?,
+        })
+    }
+
+    /// ``l(x, u)``.
+    fn __call__(&self, x: Bound<'_, PyAny>, u: Bound<'_, PyAny>) -> PyResult<f64> {
+        let (nx, nu) = self.terms.sizes();
+        let x = vector_dyn(&x, "x", nx)?;
+        let u = vector_dyn(&u, "u", nu)?;
+        Ok(RunningCost::<Dyn, Dyn>::cost(&self.terms, &x, &u))
+    }
+
+    /// The number of terms.
+    fn __len__(&self) -> usize {
+        self.terms.terms().len()
+    }
+
+    fn __repr__(&self) -> String {
+        let (nx, nu) = self.terms.sizes();
+        format!("Cost(nx={nx}, nu={nu}, {} terms)", self.terms.terms().len())
     }
 }
 
@@ -330,11 +490,17 @@ impl Dynamics<Dyn, Dyn> for PyModel {
 
 impl RunningCost<Dyn, Dyn> for PyModel {
     fn cost(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> f64 {
-        self.scalar(&self.model().cost, "cost(x, u)", &[x, u])
+        match &self.model().terms {
+            Some(t) => RunningCost::<Dyn, Dyn>::cost(t, x, u),
+            None => self.scalar(&self.model().cost, "cost(x, u)", &[x, u]),
+        }
     }
 
     fn quadratize(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> CostQuadratic<Dyn, Dyn> {
         let m = self.model();
+        if let Some(t) = &m.terms {
+            return RunningCost::<Dyn, Dyn>::quadratize(t, x, u);
+        }
         let Some(derivatives) = &m.cost_derivatives else {
             return fd::cost_quadratic(self, x, u);
         };

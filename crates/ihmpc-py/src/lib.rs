@@ -29,7 +29,7 @@ mod ihmpc_module {
     use crate::pipeline::{Offline, Planner, closed_loop, offline};
 
     #[pymodule_export]
-    use crate::custom::{Model, ddp};
+    use crate::custom::{Cost, Model, ddp};
 
     #[pymodule_export]
     use crate::custom_pipeline::{Cycle, IhmpcPlanner, Value, closed_loop_model, fit_value, optimize_cycle};

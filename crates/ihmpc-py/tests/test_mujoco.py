@@ -119,3 +119,46 @@ def test_rk4_models_take_central_differences_of_the_step():
     assert not model.has_jacobians
     out = ihmpc.ddp(model, np.zeros(4), np.zeros((40, 1)), max_iterations=30)
     assert np.isfinite(out["cost"]) and out["cost"] < 0.9 * out["initial_cost"]
+
+
+DECLARATIVE = [
+    {"kind": "quadratic", "qpos": "slider", "weight": 2.0},
+    {"kind": "quadratic", "qpos": "hinge", "weight": 2.0, "target": np.pi},
+    {"kind": "quadratic", "qvel": "hinge", "weight": 0.2},
+    {"kind": "quadratic", "ctrl": 0, "weight": 0.02},
+]
+
+
+def test_declarative_cost_is_the_callable_cost_without_python(mj):
+    c = ihmpc.mujoco.cost(mj, DECLARATIVE)
+    assert len(c) == 4
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x, u = rng.normal(size=4), rng.normal(size=1)
+        assert c(x, u) == pytest.approx(cost(x, u), rel=1e-14, abs=1e-14)
+    declarative = ihmpc.mujoco.model(mj, frame_skip=4, cost=c)
+    assert declarative.has_declarative_cost and declarative.has_cost_derivatives
+    callable_cost = ihmpc.mujoco.model(mj, frame_skip=4, cost=cost)
+    a = ihmpc.ddp(declarative, np.zeros(4), np.zeros((40, 1)), max_iterations=30)
+    b = ihmpc.ddp(callable_cost, np.zeros(4), np.zeros((40, 1)), max_iterations=30)
+    assert a["initial_cost"] == pytest.approx(b["initial_cost"], rel=1e-12)
+    # Exact cost derivatives against central differences: the same descent, to the differences'
+    # accuracy.
+    assert a["cost"] == pytest.approx(b["cost"], rel=1e-3)
+
+
+def test_declarative_cost_errors_name_the_term(mj):
+    with pytest.raises(ValueError, match=r"terms\[0\].qpos: no joint named 'nope'"):
+        ihmpc.mujoco.cost(mj, [{"kind": "quadratic", "qpos": "nope", "weight": 1.0}])
+    with pytest.raises(ValueError, match=r"terms\[1\].ctrl: index 3 is out of range"):
+        ihmpc.mujoco.cost(mj, [DECLARATIVE[0], {"kind": "linear", "ctrl": 3, "weight": 1.0}])
+    with pytest.raises(ValueError, match=r"terms\[0\].tarrget: unknown key"):
+        ihmpc.Cost(4, 1, [{"kind": "quadratic", "state": 0, "weight": 1.0, "tarrget": 1.0}])
+    with pytest.raises(ValueError, match=r"terms\[0\].kind"):
+        ihmpc.Cost(4, 1, [{"kind": "cubic", "state": 0, "weight": 1.0}])
+    with pytest.raises(ValueError, match=r"terms\[0\]"):
+        ihmpc.Cost(4, 1, [{"kind": "bounds", "state": 0, "weight": 1.0, "lower": 1.0, "upper": 0.0}])
+    with pytest.raises(ValueError, match="the Cost was made for nx=3"):
+        ihmpc.Model(4, 1, lambda x, u: x, ihmpc.Cost(3, 1, []))
+    with pytest.raises(ValueError, match="cost_derivatives"):
+        ihmpc.Model(4, 1, lambda x, u: x, ihmpc.Cost(4, 1, []), cost_derivatives=lambda x, u: None)

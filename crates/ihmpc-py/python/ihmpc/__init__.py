@@ -28,6 +28,7 @@ message, which names the offending argument.
 
 from ._ihmpc import (
     DIVERGED_SPEED,
+    Cost,
     Cycle,
     Hopper,
     IhmpcPlanner,
@@ -47,6 +48,7 @@ from ._ihmpc import (
 
 __all__ = [
     "DIVERGED_SPEED",
+    "Cost",
     "Cycle",
     "Hopper",
     "IhmpcPlanner",

@@ -136,6 +136,17 @@ def closed_loop(
     pushes: Sequence[tuple[int, float, float]] | None = None,
 ) -> dict[str, Any]: ...
 
+class Cost:
+    """A declarative running cost for ``nx`` states and ``nu`` controls: a sum of terms on
+    single coordinates (dicts with ``kind`` ``"quadratic"`` (``weight``, ``target``),
+    ``"linear"`` (``weight``) or ``"bounds"`` (``weight``, ``lower``, ``upper``), and ``state``
+    or ``control`` the index), evaluated with exact derivatives without calling Python; the
+    ``cost`` of :class:`Model`."""
+
+    def __init__(self, nx: int, nu: int, terms: Sequence[dict[str, Any]]) -> None: ...
+    def __call__(self, x: ArrayLike, u: ArrayLike) -> float: ...
+    def __len__(self) -> int: ...
+
 class Model:
     """A model written in Python (eq. 1-2): ``step(x, u) -> x'``, ``cost(x, u) -> float`` and
     optionally ``terminal(x) -> float``, for ``nx`` states and ``nu`` controls; the derivatives
@@ -147,7 +158,7 @@ class Model:
         nx: int,
         nu: int,
         step: Callable[[F64, F64], ArrayLike],
-        cost: Callable[[F64, F64], float],
+        cost: Callable[[F64, F64], float] | Cost,
         terminal: Callable[[F64], float] | None = None,
         jacobians: Callable[[F64, F64], tuple[ArrayLike, ArrayLike]] | None = None,
         cost_derivatives: Callable[
@@ -163,6 +174,8 @@ class Model:
     def has_jacobians(self) -> bool: ...
     @property
     def has_cost_derivatives(self) -> bool: ...
+    @property
+    def has_declarative_cost(self) -> bool: ...
 
 def ddp(
     model: Model,

@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from ._ihmpc import Model
+from ._ihmpc import Cost, Model
 
 _SUPPORTED = {2: "slide", 3: "hinge"}
 _NAMES = {0: "free", 1: "ball", 2: "slide", 3: "hinge"}
@@ -38,14 +38,15 @@ def model(
     mj_model,
     frame_skip: int = 1,
     *,
-    cost: Callable[[np.ndarray, np.ndarray], float],
+    cost: Callable[[np.ndarray, np.ndarray], float] | Cost,
     terminal: Callable[[np.ndarray], float] | None = None,
     cost_derivatives=None,
     eps: float = 1e-6,
 ) -> Model:
     """A :class:`ihmpc.Model` of the ``mujoco.MjModel`` ``mj_model``: one step is
     ``frame_skip`` physics steps with the control held; ``cost(x, u)`` (and optionally
-    ``terminal(x)`` and ``cost_derivatives``) as for :class:`ihmpc.Model`. ``eps`` is the
+    ``terminal(x)`` and ``cost_derivatives``) as for :class:`ihmpc.Model`, or a declarative
+    :class:`ihmpc.Cost` (:func:`cost` writes one with MuJoCo's names). ``eps`` is the
     perturbation of ``mujoco.mjd_transitionFD``."""
     import mujoco
 
@@ -109,3 +110,54 @@ def model(
     return Model(
         nx, nu, step, cost, terminal, jacobians=None if rk4 else jacobians, cost_derivatives=cost_derivatives
     )
+
+
+_FIELDS = {"qpos": "joint", "qvel": "joint", "ctrl": "actuator"}
+
+
+def cost(mj_model, terms) -> Cost:
+    """A declarative :class:`ihmpc.Cost` for ``model(mj_model, ...)``, its terms written with
+    MuJoCo's names: each term is a dict as for :class:`ihmpc.Cost`, with ``"qpos"``,
+    ``"qvel"`` (a joint's name or a ``qpos``/``qvel`` index) or ``"ctrl"`` (an actuator's name
+    or index) in place of ``"state"``/``"control"``. For example gymnasium's hopper reward,
+    ``forward speed + healthy bonus - 1e-3 |ctrl|^2``, is ``{"kind": "linear", "qvel":
+    "rootx", "weight": -1}`` plus ``{"kind": "quadratic", "ctrl": i, "weight": 2e-3}`` per
+    actuator, with its healthy range as ``{"kind": "bounds", "qpos": "rootz", "lower": 0.7,
+    "weight": ...}``. Sensor values are not supported (they need MuJoCo to evaluate); an
+    unknown name is a ``ValueError`` naming the term."""
+    import mujoco
+
+    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
+    out = []
+    for k, term in enumerate(terms):
+        if not isinstance(term, dict):
+            raise ValueError(f"terms[{k}]: must be a dict, got {type(term).__name__}")
+        keys = [f for f in _FIELDS if f in term]
+        if len(keys) != 1 or "state" in term or "control" in term:
+            raise ValueError(f'terms[{k}]: give exactly one of "qpos", "qvel" and "ctrl"')
+        field = keys[0]
+        ref = term[field]
+        if isinstance(ref, str):
+            if field == "ctrl":
+                i = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, ref)
+                if i < 0:
+                    raise ValueError(f"terms[{k}].ctrl: no actuator named {ref!r}")
+            else:
+                j = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, ref)
+                if j < 0:
+                    raise ValueError(f"terms[{k}].{field}: no joint named {ref!r}")
+                i = int(mj_model.jnt_qposadr[j] if field == "qpos" else mj_model.jnt_dofadr[j])
+        elif isinstance(ref, (int, np.integer)) and not isinstance(ref, bool):
+            i = int(ref)
+            size = {"qpos": nq, "qvel": nv, "ctrl": nu}[field]
+            if not 0 <= i < size:
+                raise ValueError(f"terms[{k}].{field}: index {i} is out of range (size {size})")
+        else:
+            raise ValueError(f"terms[{k}].{field}: must be a name or an index")
+        t = {key: v for key, v in term.items() if key != field}
+        if field == "ctrl":
+            t["control"] = i
+        else:
+            t["state"] = i if field == "qpos" else nq + i
+        out.append(t)
+    return Cost(nq + nv, nu, out)

@@ -18,8 +18,10 @@
 
 pub mod fd;
 mod runtime;
+pub mod terms;
 
 pub use runtime::RuntimeSized;
+pub use terms::{Coordinate, Term, TermCost, TermKind};
 
 use nalgebra::{OMatrix, OVector, SMatrix, SVector};
 
