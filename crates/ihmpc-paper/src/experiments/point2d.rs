@@ -780,18 +780,23 @@ fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary>
     let distance = distance_from_cycle(&sol.grid, &cycle_stage.states)?;
     let mut by_distance = BTreeMap::new();
     let range = config.problem.control_range();
-    for (name, p) in &policies {
-        if name != "mdp" {
-            let a = mdp::policy_agreement(&sol.policy, p, range, AGREEMENT_FRACTION)?;
-            agreement.insert(name.clone(), Some(a));
-            let bands = agreement_by_distance(
+    let compare = |p: &[f64]| -> Result<(f64, Vec<AgreementBand>)> {
+        Ok((
+            mdp::policy_agreement(&sol.policy, p, range, AGREEMENT_FRACTION)?,
+            agreement_by_distance(
                 &sol.policy,
                 p,
                 &distance,
                 &DISTANCE_BANDS,
                 range,
                 AGREEMENT_FRACTION,
-            )?;
+            )?,
+        ))
+    };
+    for (name, p) in &policies {
+        if name != "mdp" {
+            let (a, bands) = compare(p)?;
+            agreement.insert(name.clone(), Some(a));
             by_distance.insert(name.clone(), bands);
         }
     }
@@ -799,18 +804,8 @@ fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary>
     let mut paper_agreement = BTreeMap::new();
     let mut paper_by_distance = BTreeMap::new();
     for (name, p) in &paper_policies {
-        paper_agreement.insert(
-            name.clone(),
-            mdp::policy_agreement(&sol.policy, p, range, AGREEMENT_FRACTION)?,
-        );
-        let bands = agreement_by_distance(
-            &sol.policy,
-            p,
-            &distance,
-            &DISTANCE_BANDS,
-            range,
-            AGREEMENT_FRACTION,
-        )?;
+        let (a, bands) = compare(p)?;
+        paper_agreement.insert(name.clone(), a);
         paper_by_distance.insert(name.clone(), bands);
     }
 
