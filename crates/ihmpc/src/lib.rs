@@ -92,7 +92,6 @@ pub mod cycle;
 pub mod ddp;
 pub mod error;
 pub mod io;
-pub mod linalg;
 pub mod model;
 pub mod value;
 

@@ -8,7 +8,9 @@
 //! chain `c(0..m)` (ring states `x(1..N-1)`) followed by one or two border blocks (`x(N)` and the
 //! shift). Eliminating the chain first fills in only the border rows, so the factor has
 //! `O(m)` blocks and the factorisation costs `O(m NX^3)`: a block-bidiagonal chain factor plus
-//! dense border rows, all fixed-size and allocation-free after construction.
+//! dense border rows, all fixed-size and allocation-free after construction for `Const`
+//! blocks. The value fit's least squares (§VI-B) solves its cyclic normal equations with the
+//! same factorisation on `Dyn` blocks (one border block: the last ring point).
 
 use crate::model::{Allocator, DefaultAllocator, Dim, MatrixOf, VectorOf};
 

@@ -14,9 +14,9 @@
 //! the predicted state: `V_x' <- V~x(i+1) - V~xx(i+1) psi(i)`.
 
 use crate::cycle::LimitCycle;
+use crate::cycle::blocktri::{CyclicBlockCholesky, Slot};
 use crate::ddp::{backward_step, q_coefficients};
 use crate::error::{Error, Result};
-use crate::linalg::cyclic;
 use crate::model::{
     Alloc, Contraction, CostQuadratic, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf, RunningCost,
     VectorOf, all_finite, zeros, zeros_mat,
@@ -355,6 +355,47 @@ where
             *o += c;
         }
     }
+}
+
+/// Solve the cyclic block-tridiagonal SPD system with diagonal blocks `diag`, `A(i, i+1) =
+/// upper[i]` and the corner `A(N-1, 0) = upper[N-1]` (`A(i+1, i) = upper[i]^T`), right-hand
+/// side blocks `b`, by the ring's block Cholesky (`cycle::blocktri`: blocks `0..N-1` the chain,
+/// block `N-1` the border), `O(N p^3)` for blocks of size `p`. Needs `N >= 2`.
+fn solve_cyclic(
+    diag: &[DMatrix<f64>],
+    upper: &[DMatrix<f64>],
+    b: &[DVector<f64>],
+) -> Result<Vec<DVector<f64>>> {
+    let n = diag.len();
+    if n < 2 || upper.len() != n || b.len() != n {
+        return Err(Error::Dimension {
+            field: "cyclic block system".into(),
+            expected: n.max(2),
+            got: upper.len().min(b.len()),
+        });
+    }
+    let p = diag[0].nrows();
+    let mut a = CyclicBlockCholesky::new(nalgebra::Dyn(p), n - 1, 1);
+    let slot = |i: usize| {
+        if i + 1 < n {
+            Slot::Chain(i)
+        } else {
+            Slot::Border(0)
+        }
+    };
+    for i in 0..n {
+        a.add(slot(i), slot(i), &diag[i]);
+        a.add(slot((i + 1) % n), slot(i), &upper[i].transpose());
+    }
+    if !a.factor(0.0) {
+        return Err(Error::Solver {
+            solver: "cyclic block-tridiagonal Cholesky",
+            reason: "matrix is not positive definite".into(),
+        });
+    }
+    let mut r = b.to_vec();
+    a.solve(&mut r);
+    Ok(r)
 }
 
 /// The coordinate kinds of a [`ValueModel`] ([`ValueModel::kinds`]).
@@ -838,7 +879,7 @@ where
 /// Quadratic models by least-squares minimisation of the backward-step mismatch (§VI-B):
 /// `min sum_i |Psi(i)|^2` over all `V~x(i), V~xx(i)`, by Levenberg-Marquardt. Each mismatch
 /// couples only models `i` and `i+1`, so the Gauss-Newton matrix is cyclic block-tridiagonal and
-/// is solved by [`crate::linalg::cyclic`]. The Jacobian of `B` with respect to the successor's
+/// is solved by the ring's cyclic block Cholesky ([`solve_cyclic`]). The Jacobian of `B` with respect to the successor's
 /// model is taken by central differences. Starts from `init` (typically the result of
 /// [`backward_integration`]) or from zero models.
 pub fn least_squares<D, C, X: Dim, U: Dim>(
@@ -917,7 +958,7 @@ where
                 })
                 .collect();
             let neg_g: Vec<DVector<f64>> = g.iter().map(|v| -v).collect();
-            let step = match cyclic::solve(&diag, &upper, &neg_g) {
+            let step = match solve_cyclic(&diag, &upper, &neg_g) {
                 Ok(s) => s,
                 Err(_) => {
                     lambda *= 10.0;
@@ -1087,6 +1128,38 @@ mod tests {
         let (mut g0, mut h0) = (Vector::<2>::zeros(), Matrix::<2, 2>::zeros());
         assert_eq!(m.far_field(0, &d, &w, &mut g0, &mut h0), 0.0);
         assert_eq!((g0, h0), (Vector::<2>::zeros(), Matrix::<2, 2>::zeros()));
+    }
+
+    #[test]
+    fn the_cyclic_solve_satisfies_the_ring_system() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut g = || -> f64 { StandardNormal.sample(&mut rng) };
+        for &(n, p) in &[(2usize, 3usize), (3, 2), (5, 3), (12, 4), (40, 6)] {
+            let upper: Vec<DMatrix<f64>> = (0..n).map(|_| DMatrix::from_fn(p, p, |_, _| 0.3 * g())).collect();
+            let diag: Vec<DMatrix<f64>> = (0..n)
+                .map(|_| {
+                    let m = DMatrix::from_fn(p, p, |_, _| g());
+                    &m * m.transpose() + DMatrix::identity(p, p) * (4.0 * p as f64)
+                })
+                .collect();
+            let b: Vec<DVector<f64>> = (0..n).map(|_| DVector::from_fn(p, |_, _| g())).collect();
+            let x = solve_cyclic(&diag, &upper, &b).unwrap();
+            for i in 0..n {
+                let (prev, next) = ((i + n - 1) % n, (i + 1) % n);
+                let r = &diag[i] * &x[i] + &upper[i] * &x[next] + upper[prev].transpose() * &x[prev] - &b[i];
+                assert!(r.amax() < 1e-10, "n={n} p={p} block {i}: {}", r.amax());
+            }
+        }
+        let neg = vec![DMatrix::<f64>::identity(2, 2) * -1.0; 3];
+        let zero = vec![DMatrix::<f64>::zeros(2, 2); 3];
+        let e = solve_cyclic(
+            &neg,
+            &zero,
+            &[DVector::zeros(2), DVector::zeros(2), DVector::zeros(2)],
+        );
+        assert!(e.unwrap_err().to_string().contains("not positive definite"));
     }
 
     #[test]

@@ -1,3 +1,0 @@
-//! Structured linear algebra shared by the offline solvers.
-
-pub mod cyclic;
