@@ -99,26 +99,25 @@ fn main() -> anyhow::Result<()> {
                 };
                 anyhow::Ok(ht::judge(plant, &cost, value, &run, crit))
             };
-            let rec: Vec<_> = starts
-                .par_iter()
-                .map(|s| run_from(&plant, &criterion, &s.vector(), steps))
-                .collect::<anyhow::Result<_>>()?;
-            let ok = rec.iter().filter(|o| o.success).count();
+            // Successes of the runs from `starts`, in parallel.
+            let successes = |plant: &Hopper, crit: &Criterion, starts: &[ht::RecoveryStart]| {
+                starts
+                    .par_iter()
+                    .map(|s| run_from(plant, crit, &s.vector(), steps).map(|o| usize::from(o.success)))
+                    .sum::<anyhow::Result<usize>>()
+            };
+            let ok = successes(&plant, &criterion, &starts)?;
             let steady = run_from(&plant, &criterion, &gait.cycle.states[0], 1500)?;
-            let top_rec: Vec<_> = top_starts
-                .par_iter()
-                .map(|s| run_from(&top_plant, &me_criterion, &s.vector(), steps))
-                .collect::<anyhow::Result<_>>()?;
-            let top_ok = top_rec.iter().filter(|o| o.success).count();
+            let top_ok = successes(&top_plant, &me_criterion, &top_starts)?;
             let top_cycle = run_from(&top_plant, &me_criterion, &gait.cycle.states[0], 1500)?;
             println!(
                 "factor {scale} {name}: recovery {ok}/{} | steady: success {} speed {:.3} cost {:.2} | \
                  80 cm: {top_ok}/{} starts hop, from the cycle {} ({})",
-                rec.len(),
+                starts.len(),
                 steady.success,
                 steady.mean_speed,
                 steady.average_cost_window,
-                top_rec.len(),
+                top_starts.len(),
                 top_cycle.success,
                 top_cycle.reason
             );

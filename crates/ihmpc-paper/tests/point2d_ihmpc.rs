@@ -89,7 +89,7 @@ fn horizon_12_is_limited_by_the_terminal_models_far_from_the_cycle() {
     );
 
     // The far field fitted to the planner's closed loop (beyond the paper) closes most of the
-    // gap. Measured: 95.9% overall; 99.0% (< 0.5), 92.9% (0.5-1.0), 94.4% (1.0-1.5).
+    // gap. Measured: 95.2% overall; 99.1% (< 0.5), 91.8% (0.5-1.0), 92.6% (1.0-1.5).
     let far = stage_value.terminal_model();
     assert!(!far.far.is_empty() && far.far.iter().all(|b| *b >= 0.0));
     let with_far = ihmpc_policy_grid(&config, &grid, far, h).unwrap();

@@ -158,7 +158,11 @@ impl Model {
             self.nu,
             if self.terminal.is_some() { "given" } else { "zero" },
             source(self.jacobians.is_some()),
-            source(self.cost_derivatives.is_some()),
+            if self.terms.is_some() {
+                "exact (declarative Cost)"
+            } else {
+                source(self.cost_derivatives.is_some())
+            },
         )
     }
 }
@@ -493,6 +497,14 @@ impl RunningCost<Dyn, Dyn> for PyModel {
         match &self.model().terms {
             Some(t) => RunningCost::<Dyn, Dyn>::cost(t, x, u),
             None => self.scalar(&self.model().cost, "cost(x, u)", &[x, u]),
+        }
+    }
+
+    /// A declarative cost writes into the solver's workspace, allocating nothing.
+    fn quadratize_into(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>, out: &mut CostQuadratic<Dyn, Dyn>) {
+        match &self.model().terms {
+            Some(t) => RunningCost::<Dyn, Dyn>::quadratize_into(t, x, u, out),
+            None => *out = RunningCost::<Dyn, Dyn>::quadratize(self, x, u),
         }
     }
 

@@ -745,32 +745,24 @@ fn run_into(config: &Point2dConfig, out: &Path, run: RunInfo) -> Result<Summary>
         "linear_feedback".to_string(),
         evaluate_policy_grid(&sol.grid, |x| model.linear_feedback(x, &weights)[0].clamp(lo, hi)),
     );
-    for &h in &config.horizons {
-        let pb = bar(config, 1, &format!("IHMPC policy map, horizon {h}"));
-        let t = Instant::now();
-        let p = ihmpc_policy_grid(config, &sol.grid, model, h)?;
-        seconds.insert(format!("policy_ihmpc_h{h}"), t.elapsed().as_secs_f64());
-        pb.finish_and_clear();
-        policies.insert(format!("ihmpc_h{h}"), p);
-    }
-    let mut paper_policies = BTreeMap::new();
-    if value_stage.far_field.is_some() {
+    // The IHMPC policy maps with `terminal` at every horizon, timed as `policy_ihmpc_h{H}{tag}`.
+    let mut policy_maps = |terminal: &ValueModel<Const<2>, Const<1>>, tag: &str, label: &str| {
+        let mut maps = BTreeMap::new();
         for &h in &config.horizons {
-            let pb = bar(
-                config,
-                1,
-                &format!("IHMPC policy map, horizon {h}, paper's terminal cost"),
-            );
+            let pb = bar(config, 1, &format!("IHMPC policy map, horizon {h}{label}"));
             let t = Instant::now();
-            let p = ihmpc_policy_grid(config, &sol.grid, &value_stage.model, h)?;
-            seconds.insert(
-                format!("policy_ihmpc_h{h}_paper_terminal"),
-                t.elapsed().as_secs_f64(),
-            );
+            let p = ihmpc_policy_grid(config, &sol.grid, terminal, h)?;
+            seconds.insert(format!("policy_ihmpc_h{h}{tag}"), t.elapsed().as_secs_f64());
             pb.finish_and_clear();
-            paper_policies.insert(format!("ihmpc_h{h}"), p);
+            maps.insert(format!("ihmpc_h{h}"), p);
         }
-    }
+        Ok::<_, Error>(maps)
+    };
+    policies.extend(policy_maps(model, "", "")?);
+    let paper_policies = match value_stage.far_field {
+        Some(_) => policy_maps(&value_stage.model, "_paper_terminal", ", paper's terminal cost")?,
+        None => BTreeMap::new(),
+    };
     seconds.insert("policies".to_string(), tp.elapsed().as_secs_f64());
     let mut agreement = BTreeMap::new();
     agreement.insert("linear_feedback".to_string(), None);

@@ -112,7 +112,7 @@ def model(
     )
 
 
-_FIELDS = {"qpos": "joint", "qvel": "joint", "ctrl": "actuator"}
+_FIELDS = ("qpos", "qvel", "ctrl")
 
 
 def cost(mj_model, terms) -> Cost:

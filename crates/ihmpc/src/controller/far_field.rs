@@ -3,10 +3,11 @@
 //! The paper's terminal cost is the quadratic model of the value around the nearest cycle point
 //! (§VI). Where the value rises faster than quadratically away from the cycle (a quartic cost,
 //! saturated controls), a short horizon that ends its plans 0.5-1.5 away from the cycle sees too
-//! little of the cost of being there (docs/point2d.md, "Policy agreement"). This module fits,
-//! for each cycle point `i`, one coefficient `beta(i) >= 0` of the term `beta(i) s^2`,
-//! `s = 1/2 dx^T W dx` ([`ValueModel::far_field`]; `W` the metric of the nearest-point search),
-//! to the value of the planner's own closed loop:
+//! little of the cost of being there (docs/point2d.md, "The far field"). This module fits, for
+//! each cycle point `i`, the coefficients `beta(i) >= 0` and `c(i)` of the term
+//! `beta(i) s^2 + s (c(i) . dx)`, `s = 1/2 dx^T W dx` ([`ValueModel::far_field`]; `W` the metric
+//! of the nearest-point search; the cubic part with [`FarFieldOptions::cubic`]), to the value of
+//! the planner's own closed loop:
 //!
 //! 1. starts `x(i) + dx` around every cycle point at the distances `sqrt(2 s)` of
 //!    [`FarFieldOptions::radii`], in seeded directions ([`sample_starts`]);
@@ -14,12 +15,12 @@
 //!    relative value `sum_t (l(x_t, u_t) - c) + V~(x_T)` (§V: costs above the cycle's average
 //!    `c`, closed by the terminal model where the run ends), kept only if the run ended within
 //!    [`FarFieldOptions::end_radius`] of the cycle ([`closed_loop_value`]);
-//! 3. per point, the least-squares coefficient of `s^2` for what the quadratic model leaves
-//!    unexplained, pooled over a window of neighbouring phases and floored at zero
+//! 3. per point, the least-squares coefficients for what the quadratic model leaves
+//!    unexplained, pooled over a window of neighbouring phases, `beta(i)` floored at zero
 //!    ([`fit_coefficients`]);
 //!
 //! repeated for [`FarFieldOptions::rounds`] rounds, each with the previous round's terminal
-//! cost. Near the cycle the term is of fourth order in `dx`: the value, gradient and Hessian
+//! cost. Near the cycle the term is of third and fourth order in `dx`: the value, gradient and Hessian
 //! of the paper's models on the cycle are unchanged, and with them the planner's behaviour on
 //! the cycle.
 
@@ -27,7 +28,7 @@ use super::Ihmpc;
 use super::closed_loop;
 use crate::error::{Error, Result};
 use crate::model::{Alloc, DefaultAllocator, Dim, Dynamics, RunningCost, VectorOf, zeros};
-use crate::value::ValueModel;
+use crate::value::{ValueModel, half_metric};
 
 /// Settings of [`fit`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -102,7 +103,8 @@ impl FarFieldOptions {
 pub struct FarFieldRound {
     /// Closed-loop runs.
     pub starts: usize,
-    /// Runs that ended with a finite value (the others diverged or failed to plan).
+    /// Runs that ended with a finite value within [`FarFieldOptions::end_radius`] of the cycle
+    /// (the others diverged, failed to plan or did not return).
     pub used: usize,
     /// Mean `|target - model|` over the used starts with the paper's quadratic models alone.
     pub mean_residual_quadratic: f64,
@@ -184,13 +186,7 @@ where
         .sum();
     let last = &rec.states[rec.states.len() - 1];
     let i = planner.value.nearest(last, &planner.weights);
-    let d = planner.value.delta(i, last);
-    let dist = d
-        .iter()
-        .zip(planner.weights.iter())
-        .map(|(a, w)| w * a * a)
-        .sum::<f64>()
-        .sqrt();
+    let dist = (2.0 * half_metric(&planner.value.delta(i, last), &planner.weights)).sqrt();
     if dist.is_nan() || dist > end_radius {
         return Ok(None);
     }
@@ -303,12 +299,7 @@ where
 {
     let d = value.delta(i, x);
     let q = value.v[i] + d.dot(&value.vx[i]) + 0.5 * hessian_scale * d.dot(&(&value.vxx[i] * &d));
-    let s = 0.5
-        * d.iter()
-            .zip(weights.iter())
-            .map(|(dj, wj)| wj * dj * dj)
-            .sum::<f64>();
-    (target - q, s, d)
+    (target - q, half_metric(&d, weights), d)
 }
 
 /// Fit the far-field coefficients of `planner`'s value model to its own closed loop on `plant`
@@ -344,26 +335,22 @@ where
             options.window,
             options.cubic,
         );
-        let mean_abs = |field: Option<&FarField<X>>| {
-            let total: f64 = samples
-                .iter()
-                .map(|(x, t)| {
-                    let i = planner.value.nearest(x, &weights);
-                    let (r, s, d) = residual(&planner.value, &weights, scale, i, x, *t);
-                    let far = field.map_or(0.0, |f| {
-                        f.quartic[i] * s * s + f.cubic.get(i).map_or(0.0, |c| s * c.dot(&d))
-                    });
-                    (r - far).abs()
-                })
-                .sum();
-            total / samples.len().max(1) as f64
-        };
+        // Mean |target - model| with the quadratic models alone and with the fitted far field.
+        let (mut quadratic, mut fitted) = (0.0, 0.0);
+        for (x, t) in &samples {
+            let i = planner.value.nearest(x, &weights);
+            let (r, s, d) = residual(&planner.value, &weights, scale, i, x, *t);
+            let far = field.quartic[i] * s * s + field.cubic.get(i).map_or(0.0, |c| s * c.dot(&d));
+            quadratic += r.abs();
+            fitted += (r - far).abs();
+        }
+        let used = samples.len().max(1) as f64;
         let beta = &field.quartic;
         rounds.push(FarFieldRound {
             starts: starts.len(),
             used: samples.len(),
-            mean_residual_quadratic: mean_abs(None),
-            mean_residual_fitted: mean_abs(Some(&field)),
+            mean_residual_quadratic: quadratic / used,
+            mean_residual_fitted: fitted / used,
             beta_mean: beta.iter().sum::<f64>() / beta.len().max(1) as f64,
             beta_max: beta.iter().copied().fold(0.0, f64::max),
         });

@@ -20,9 +20,9 @@
 //! and gradient on the cycle are unchanged, so the cycle's controls stay stationary, while plans
 //! that end away from the cycle are penalised more, which restores a minimum there.
 //!
-//! **Far field** (beyond the paper): with [`crate::value::ValueModel::far`] set, the model of
-//! `i*` gets the term `beta(i*) s^2`, `s = 1/2 dx^T W dx` in the metric of the nearest-point
-//! search, which leaves the value, gradient and Hessian on the cycle unchanged and raises the
+//! **Far field** (beyond the paper): with [`crate::value::ValueModel::far`] (and `far_cubic`)
+//! set, the model of `i*` gets the term `beta(i*) s^2 + s (c(i*) . dx)`, `s = 1/2 dx^T W dx` in
+//! the metric of the nearest-point search, which leaves the value, gradient and Hessian on the cycle unchanged and raises the
 //! terminal cost away from it ([`far_field`] fits the coefficients).
 //!
 //! **Planner contract** (as in MuJoCo MPC): [`Ihmpc::plan`] performs one warm-started
@@ -41,7 +41,7 @@ use crate::ddp::{Ddp, DdpOptions, SolveSummary, WarmStart};
 use crate::error::{Error, Result};
 use crate::model::{
     Alloc, Allocator, DefaultAllocator, Dim, Dynamics, MatrixOf, NoTerminalCost, RunningCost, TerminalCost,
-    VectorOf, zeros,
+    VectorOf, zeros, zeros_mat,
 };
 use crate::value::ValueModel;
 
@@ -111,9 +111,8 @@ where
             .map(|t| (-(t.0 - m) / soft.temperature).exp())
             .collect();
         let z: f64 = p.iter().sum();
-        let (_, mut g, mut h) = self.point_model(i, x);
-        g.fill(0.0);
-        h.fill(0.0);
+        let dim = x.shape_generic().0;
+        let (mut g, mut h) = (zeros(dim), zeros_mat(dim, dim));
         for (pk, (_, gk, hk)) in p.iter().zip(&models) {
             g.axpy(pk / z, gk, 1.0);
             h += hk * (pk / z);

@@ -202,9 +202,9 @@ where
     #[inline]
     fn delta_coord_of(&self, kinds: &Kinds<'_>, i: usize, x: &VectorOf<X>, j: usize) -> f64 {
         let d = x[j] - self.states[i][j];
-        if kinds.is(kinds.invariant, kinds.invariant_list, j) {
+        if kinds.invariant(j) {
             0.0
-        } else if kinds.is(kinds.periodic, kinds.periodic_list, j) {
+        } else if kinds.periodic(j) {
             let tau = std::f64::consts::TAU;
             d - tau * floor(d / tau + 0.5)
         } else {
@@ -311,7 +311,7 @@ where
             return 0.0;
         }
         let n = d.len();
-        let sv = 0.5 * (0..n).map(|j| weights[j] * d[j] * d[j]).sum::<f64>();
+        let sv = half_metric(d, weights);
         let cd = cubic.map_or(0.0, |c| c.dot(d));
         // beta s^2 + s (c . d): gradient (2 beta s + c . d) W d + s c (exact); Hessian the
         // quartic's, 2 beta (W d d^T W + s W), positive semi-definite. The cubic's own
@@ -398,6 +398,19 @@ fn solve_cyclic(
     Ok(r)
 }
 
+/// `s = 1/2 d^T W d` for `W = diag(weights)`: the far field's variable
+/// ([`ValueModel::far_field`]), half the squared distance of the nearest-point metric.
+pub fn half_metric<X: Dim>(d: &VectorOf<X>, weights: &VectorOf<X>) -> f64
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<X>,
+{
+    0.5 * d
+        .iter()
+        .zip(weights.iter())
+        .map(|(dj, wj)| wj * dj * dj)
+        .sum::<f64>()
+}
+
 /// The coordinate kinds of a [`ValueModel`] ([`ValueModel::kinds`]).
 struct Kinds<'a> {
     invariant: u64,
@@ -408,7 +421,17 @@ struct Kinds<'a> {
 
 impl Kinds<'_> {
     #[inline]
-    fn is(&self, mask: u64, list: &[usize], j: usize) -> bool {
+    fn invariant(&self, j: usize) -> bool {
+        Self::has(self.invariant, self.invariant_list, j)
+    }
+
+    #[inline]
+    fn periodic(&self, j: usize) -> bool {
+        Self::has(self.periodic, self.periodic_list, j)
+    }
+
+    #[inline]
+    fn has(mask: u64, list: &[usize], j: usize) -> bool {
         if j < 64 {
             mask >> j & 1 == 1
         } else {
