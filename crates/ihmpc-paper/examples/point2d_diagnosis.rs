@@ -30,7 +30,7 @@
 //! ([`ihmpc::controller::IhmpcOptions::terminal_hessian_scale`]); `CONVEXIFIED=1` plans with
 //! the models of the convexified cost's backward integration instead of the least-squares ones.
 
-use ihmpc::controller::{CycleTerminal, Ihmpc, IhmpcOptions};
+use ihmpc::controller::{CycleTerminal, Ihmpc, IhmpcOptions, TerminalScratch};
 use ihmpc::ddp::{ControlLimits, Ddp, DdpOptions, WarmStart};
 use ihmpc::model::Const;
 use ihmpc::model::{Dynamics, RunningCost, TerminalCost, Vector};
@@ -216,11 +216,13 @@ fn main() -> anyhow::Result<()> {
             restart_every_step: false,
         };
         let planner = Ihmpc::new(p, p, model.clone(), options.clone())?;
+        let scratch = TerminalScratch::new(Const::<2>);
         let terminal = CycleTerminal {
             value: model,
             weights: &weights,
             hessian_scale: scale,
             soft_phase: None,
+            scratch: &scratch,
         };
         let objective = |x: &Vector<2>, us: &[f64]| {
             let (mut x, mut j) = (*x, 0.0);

@@ -363,11 +363,14 @@ fn scaled_terminal_matches_its_derivatives_and_the_value_on_the_cycle() {
     use ihmpc::model::TerminalCost;
     let value = &fit().value;
     let weights = value.default_weights();
+    let scratch =
+        ihmpc::controller::TerminalScratch::new(ihmpc::model::Const::<{ ihmpc_paper::systems::hopper::NX }>);
     let t = |s| CycleTerminal {
         value,
         weights: &weights,
         hessian_scale: s,
         soft_phase: None,
+        scratch: &scratch,
     };
     let x0 = value.states[20];
     let (c1, g1, _) = t(1.0).quadratize(&x0);

@@ -1017,11 +1017,13 @@ pub fn planner_curvature(
 ) -> f64 {
     use ihmpc::model::{Dynamics, RunningCost, TerminalCost};
     let weights = value.default_weights();
+    let scratch = ihmpc::controller::TerminalScratch::new(Const::<10>);
     let terminal = ihmpc::controller::CycleTerminal {
         value,
         weights: &weights,
         hessian_scale: scale,
         soft_phase: None,
+        scratch: &scratch,
     };
     let n = value.len();
     let u0: Vec<f64> = (0..hz)

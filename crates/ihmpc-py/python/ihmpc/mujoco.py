@@ -42,6 +42,7 @@ def model(
     terminal: Callable[[np.ndarray], float] | None = None,
     cost_derivatives=None,
     eps: float = 1e-6,
+    centered: bool = True,
 ) -> Model:
     """A :class:`ihmpc.Model` of the ``mujoco.MjModel`` ``mj_model``: one step is
     ``frame_skip`` physics steps with the control held; ``cost(x, u)`` (and optionally
@@ -98,7 +99,7 @@ def model(
         fx = np.eye(nx)
         fu = np.zeros((nx, nu))
         for _ in range(frame_skip):
-            mujoco.mjd_transitionFD(mj_model, data, eps, True, a, b, None, None)
+            mujoco.mjd_transitionFD(mj_model, data, eps, centered, a, b, None, None)
             fx = a @ fx
             fu = a @ fu + b
             mujoco.mj_step(mj_model, data)

@@ -60,6 +60,8 @@ where
     /// A soft minimum over the phases near `i*` instead of the model of `i*` alone
     /// ([`SoftPhase`]; `None`: the paper's nearest point).
     pub soft_phase: Option<SoftPhase>,
+    /// Scratch of the evaluations ([`TerminalScratch::new`]).
+    pub scratch: &'a TerminalScratch<X>,
 }
 
 /// A smooth choice of phase for the terminal cost (beyond the paper): the soft minimum
@@ -77,61 +79,150 @@ pub struct SoftPhase {
     pub temperature: f64,
 }
 
+/// The scratch vectors of a [`CycleTerminal`], sized once for states of dimension `X`, so that
+/// evaluating the terminal cost allocates nothing: the planner owns one and lends it to the
+/// terminal cost of every solve. (A mutex, uncontended, so that a planner can be shared
+/// between threads that each clone it; a clone gets scratch of its own.)
+#[derive(Debug)]
+pub struct TerminalScratch<X: Dim>(Scratch<X>)
+where
+    DefaultAllocator: Allocator<X> + Allocator<X, X>;
+
+/// The temporaries, and the gradient and Hessian that [`TerminalCost::cost`] writes.
+type Parts<X> = (Temporaries<X>, VectorOf<X>, MatrixOf<X, X>);
+type Scratch<X> = std::sync::Mutex<Parts<X>>;
+
+impl<X: Dim> Clone for TerminalScratch<X>
+where
+    DefaultAllocator: Allocator<X> + Allocator<X, X>,
+{
+    fn clone(&self) -> Self {
+        TerminalScratch::new(self.lock().1.shape_generic().0)
+    }
+}
+
+/// The temporaries of one evaluation (the gradient and Hessian of [`TerminalCost::cost`] are
+/// written beside them in [`TerminalScratch`]).
+#[derive(Clone, Debug)]
+struct Temporaries<X: Dim>
+where
+    DefaultAllocator: Allocator<X> + Allocator<X, X>,
+{
+    d: VectorOf<X>,
+    hd: VectorOf<X>,
+    g: VectorOf<X>,
+    h: MatrixOf<X, X>,
+    /// The soft phase's model values (its window's size once used).
+    values: Vec<f64>,
+}
+
+impl<X: Dim> TerminalScratch<X>
+where
+    DefaultAllocator: Allocator<X> + Allocator<X, X>,
+{
+    /// Scratch for states of dimension `x`.
+    pub fn new(x: X) -> Self {
+        let temporaries = Temporaries {
+            d: zeros(x),
+            hd: zeros(x),
+            g: zeros(x),
+            h: zeros_mat(x, x),
+            values: Vec::new(),
+        };
+        TerminalScratch(std::sync::Mutex::new((temporaries, zeros(x), zeros_mat(x, x))))
+    }
+
+    /// The scratch (a panic of another holder leaves nothing that needs repair: every
+    /// evaluation overwrites what it reads).
+    fn lock(&self) -> std::sync::MutexGuard<'_, Parts<X>> {
+        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+}
+
 impl<X: Dim, U: Dim> CycleTerminal<'_, X, U>
 where
     DefaultAllocator: Alloc<X, U>,
 {
-    /// Value, gradient and Hessian at `x` of the model of cycle point `i`, with the Hessian
-    /// scaled and the far field added: `v~(i) + dx^T V~x(i) + s/2 dx^T V~xx(i) dx + far(i)`.
-    fn point_model(&self, i: usize, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
-        let d = self.value.delta(i, x);
-        let mut h = &self.value.vxx[i] * self.hessian_scale;
-        let hd = &h * &d;
-        let mut v = self.value.v[i] + d.dot(&self.value.vx[i]) + 0.5 * d.dot(&hd);
-        let mut g = &self.value.vx[i] + hd;
-        v += self.value.far_field(i, &d, self.weights, &mut g, &mut h);
-        (v, g, h)
+    /// Value of the model of cycle point `i` at `x`, with the Hessian scaled and the far field
+    /// added: `v~(i) + dx^T V~x(i) + s/2 dx^T V~xx(i) dx + far(i)`; its gradient into `g`, its
+    /// Hessian into `h` (`d`, `hd`: scratch).
+    fn point_model(
+        &self,
+        i: usize,
+        x: &VectorOf<X>,
+        [d, hd]: [&mut VectorOf<X>; 2],
+        g: &mut VectorOf<X>,
+        h: &mut MatrixOf<X, X>,
+    ) -> f64 {
+        self.value.delta_into(i, x, d);
+        h.copy_from(&self.value.vxx[i]);
+        *h *= self.hessian_scale;
+        h.mul_to(d, hd);
+        let v = self.value.v[i] + d.dot(&self.value.vx[i]) + 0.5 * d.dot(hd);
+        g.copy_from(&self.value.vx[i]);
+        *g += &*hd;
+        v + self.value.far_field(i, d, self.weights, g, h)
     }
 
-    /// The terminal model at `x`: that of the nearest cycle point `i*`, or the soft minimum
-    /// around it ([`SoftPhase`]).
-    fn model(&self, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
+    /// The terminal model at `x`, its gradient into `g` and Hessian into `h`: that of the
+    /// nearest cycle point `i*`, or the soft minimum around it ([`SoftPhase`]).
+    fn model_into(
+        &self,
+        x: &VectorOf<X>,
+        s: &mut Temporaries<X>,
+        g: &mut VectorOf<X>,
+        h: &mut MatrixOf<X, X>,
+    ) -> f64 {
         let i = self.value.nearest(x, self.weights);
         let Some(soft) = self.soft_phase else {
-            return self.point_model(i, x);
+            return self.point_model(i, x, [&mut s.d, &mut s.hd], g, h);
         };
         let n = self.value.len();
         let w = soft.window.min((n - 1) / 2);
-        let models: Vec<_> = (0..=2 * w)
-            .map(|k| self.point_model((i + n + k - w) % n, x))
-            .collect();
-        let m = models.iter().map(|t| t.0).fold(f64::INFINITY, f64::min);
-        let p: Vec<f64> = models
-            .iter()
-            .map(|t| (-(t.0 - m) / soft.temperature).exp())
-            .collect();
-        let z: f64 = p.iter().sum();
-        let dim = x.shape_generic().0;
-        let (mut g, mut h) = (zeros(dim), zeros_mat(dim, dim));
-        for (pk, (_, gk, hk)) in p.iter().zip(&models) {
-            g.axpy(pk / z, gk, 1.0);
-            h += hk * (pk / z);
+        let phase = |k: usize| (i + n + k - w) % n;
+        // The window's values, then its gradients and Hessians weighted by their softmax.
+        s.values.clear();
+        for k in 0..=2 * w {
+            let v = self.point_model(phase(k), x, [&mut s.d, &mut s.hd], &mut s.g, &mut s.h);
+            s.values.push(v);
         }
-        (m - soft.temperature * z.ln(), g, h)
+        let m = s.values.iter().copied().fold(f64::INFINITY, f64::min);
+        for v in &mut s.values {
+            *v = (-(*v - m) / soft.temperature).exp();
+        }
+        let z: f64 = s.values.iter().sum();
+        g.fill(0.0);
+        h.fill(0.0);
+        for k in 0..=2 * w {
+            self.point_model(phase(k), x, [&mut s.d, &mut s.hd], &mut s.g, &mut s.h);
+            let wk = s.values[k] / z;
+            g.axpy(wk, &s.g, 1.0);
+            for (hij, sij) in h.iter_mut().zip(s.h.iter()) {
+                *hij += sij * wk;
+            }
+        }
+        m - soft.temperature * z.ln()
     }
 }
 
-/// For runtime sizes, each evaluation allocates its difference vector and scaled Hessian
-/// (a few per planning call, none per stage).
+/// Evaluations write into the planner's [`TerminalScratch`] and the solver's buffers: nothing is
+/// allocated, for either kind of sizes.
 impl<X: Dim, U: Dim> TerminalCost<X> for CycleTerminal<'_, X, U>
 where
     DefaultAllocator: Alloc<X, U>,
 {
     fn cost(&self, x: &VectorOf<X>) -> f64 {
-        self.model(x).0
+        let (s, g, h) = &mut *self.scratch.lock();
+        self.model_into(x, s, g, h)
     }
     fn quadratize(&self, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
-        self.model(x)
+        let dim = x.shape_generic().0;
+        let (mut g, mut h) = (zeros(dim), zeros_mat(dim, dim));
+        let v = self.quadratize_into(x, &mut g, &mut h);
+        (v, g, h)
+    }
+    fn quadratize_into(&self, x: &VectorOf<X>, g: &mut VectorOf<X>, h: &mut MatrixOf<X, X>) -> f64 {
+        self.model_into(x, &mut self.scratch.lock().0, g, h)
     }
 }
 
@@ -214,6 +305,7 @@ where
     init_rolled: bool,
     restart: bool,
     soft_phase: Option<SoftPhase>,
+    terminal_scratch: TerminalScratch<X>,
 }
 
 /// The initial control sequences [`Ihmpc`] compares.
@@ -276,6 +368,7 @@ where
             warm: false,
             phase: 0,
             soft_phase: None,
+            terminal_scratch: TerminalScratch::new(xd),
         })
     }
 
@@ -503,6 +596,7 @@ where
             weights: &self.weights,
             hessian_scale: self.hessian_scale,
             soft_phase: self.soft_phase,
+            scratch: &self.terminal_scratch,
         }
     }
 
@@ -514,6 +608,7 @@ where
                     weights: &self.weights,
                     hessian_scale: self.hessian_scale,
                     soft_phase: self.soft_phase,
+                    scratch: &self.terminal_scratch,
                 };
                 self.ddp.solve(&self.dynamics, &self.cost, &t, x, warm)
             }

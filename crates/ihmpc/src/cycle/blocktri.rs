@@ -8,10 +8,11 @@
 //! chain `c(0..m)` (ring states `x(1..N-1)`) followed by one or two border blocks (`x(N)` and the
 //! shift). Eliminating the chain first fills in only the border rows, so the factor has
 //! `O(m)` blocks and the factorisation costs `O(m NX^3)`: a block-bidiagonal chain factor plus
-//! dense border rows, all fixed-size and allocation-free after construction for `Const`
-//! blocks. The value fit's least squares (§VI-B) solves its cyclic normal equations with the
+//! dense border rows, allocation-free after construction for `Const` and `Dyn` blocks alike
+//! (the workspace holds the factorisation's temporaries). The value fit's least squares (§VI-B) solves its cyclic normal equations with the
 //! same factorisation on `Dyn` blocks (one border block: the last ring point).
 
+use crate::ddp::kernels::cholesky_in_place;
 use crate::model::{Allocator, DefaultAllocator, Dim, MatrixOf, VectorOf};
 
 /// A symmetric matrix with the structure
@@ -26,8 +27,8 @@ use crate::model::{Allocator, DefaultAllocator, Dim, MatrixOf, VectorOf};
 /// ```
 ///
 /// (lower blocks stored), with one or two border blocks, and its Cholesky factor. Blocks are
-/// `N x N` for a dimension `N` (`Const<n>`: stack blocks, no allocation after construction;
-/// `Dyn`: heap blocks, temporaries allocated per factorisation).
+/// `N x N` for a dimension `N` (`Const<n>`: stack blocks; `Dyn`: heap blocks); either way
+/// nothing is allocated after construction.
 #[derive(Clone, Debug)]
 pub(crate) struct CyclicBlockCholesky<N: Dim>
 where
@@ -49,8 +50,14 @@ where
     ls: Vec<MatrixOf<N, N>>,
     w: [Vec<MatrixOf<N, N>>; 2],
     lg: [[MatrixOf<N, N>; 2]; 2],
-    // Scratch of the factorisation: the border's Schur complement.
+    // Scratch of the factorisation: the border's Schur complement, the running pivot block,
+    // a transpose and a product; of the solve and the quadratic form: two vectors.
     gw: [[MatrixOf<N, N>; 2]; 2],
+    dj: MatrixOf<N, N>,
+    t: MatrixOf<N, N>,
+    prod: MatrixOf<N, N>,
+    v1: VectorOf<N>,
+    v2: VectorOf<N>,
 }
 
 /// Where a block variable sits in the ordering.
@@ -83,6 +90,11 @@ where
             w: [vec![z.clone(); m], vec![z.clone(); m]],
             lg: pair(),
             gw: pair(),
+            dj: z.clone(),
+            t: z.clone(),
+            prod: z.clone(),
+            v1: VectorOf::<N>::zeros_generic(n, nalgebra::Const::<1>),
+            v2: VectorOf::<N>::zeros_generic(n, nalgebra::Const::<1>),
         }
     }
 
@@ -114,45 +126,70 @@ where
     /// Panics if the pair is outside the sparsity pattern (a programming error).
     pub fn add(&mut self, p: Slot, q: Slot, a: &MatrixOf<N, N>) {
         let (ip, iq) = (self.index(p), self.index(q));
-        if ip < iq {
-            return self.add(q, p, &a.transpose());
-        }
-        match (p, q) {
-            (Slot::Chain(i), Slot::Chain(j)) if i == j => self.d[i] += a,
-            (Slot::Chain(i), Slot::Chain(j)) if i == j + 1 => self.e[j] += a,
-            (Slot::Border(k), Slot::Chain(j)) => self.b[k][j] += a,
-            (Slot::Border(k), Slot::Border(l)) => {
-                if k == l {
-                    // Keep diagonal blocks exactly symmetric.
-                    self.g[k][k] += 0.5 * (a + a.transpose());
-                } else {
-                    self.g[k][l] += a;
+        // A block above the diagonal is stored as its transpose below it.
+        let (p, q, transposed) = if ip < iq { (q, p, true) } else { (p, q, false) };
+        let at = |i: usize, j: usize| if transposed { a[(j, i)] } else { a[(i, j)] };
+        let n = a.nrows();
+        let block = match (p, q) {
+            (Slot::Chain(i), Slot::Chain(j)) if i == j => &mut self.d[i],
+            (Slot::Chain(i), Slot::Chain(j)) if i == j + 1 => &mut self.e[j],
+            (Slot::Border(k), Slot::Chain(j)) => &mut self.b[k][j],
+            (Slot::Border(k), Slot::Border(l)) if k == l => {
+                // Keep diagonal blocks exactly symmetric.
+                for c in 0..n {
+                    for r in 0..n {
+                        self.g[k][k][(r, c)] += 0.5 * (a[(r, c)] + a[(c, r)]);
+                    }
                 }
+                return;
             }
+            (Slot::Border(k), Slot::Border(l)) => &mut self.g[k][l],
             _ => panic!("block ({p:?}, {q:?}) outside the cyclic block-tridiagonal pattern"),
+        };
+        for c in 0..n {
+            for r in 0..n {
+                block[(r, c)] += at(r, c);
+            }
         }
     }
 
     /// `v^T A v` for a block vector `v` of length [`Self::blocks`].
-    pub fn quadratic_form(&self, v: &[VectorOf<N>]) -> f64 {
+    pub fn quadratic_form(&mut self, v: &[VectorOf<N>]) -> f64 {
         let m = self.m;
+        let t = &mut self.v1;
         let mut s = 0.0;
         for j in 0..m {
-            s += v[j].dot(&(&self.d[j] * &v[j]));
+            self.d[j].mul_to(&v[j], t);
+            s += v[j].dot(t);
             if j + 1 < m {
-                s += 2.0 * v[j + 1].dot(&(&self.e[j] * &v[j]));
+                self.e[j].mul_to(&v[j], t);
+                s += 2.0 * v[j + 1].dot(t);
             }
             for k in 0..self.nb {
-                s += 2.0 * v[m + k].dot(&(&self.b[k][j] * &v[j]));
+                self.b[k][j].mul_to(&v[j], t);
+                s += 2.0 * v[m + k].dot(t);
             }
         }
         for k in 0..self.nb {
-            s += v[m + k].dot(&(&self.g[k][k] * &v[m + k]));
+            self.g[k][k].mul_to(&v[m + k], t);
+            s += v[m + k].dot(t);
             for l in 0..k {
-                s += 2.0 * v[m + k].dot(&(&self.g[k][l] * &v[m + l]));
+                self.g[k][l].mul_to(&v[m + l], t);
+                s += 2.0 * v[m + k].dot(t);
             }
         }
         s
+    }
+
+    /// `block <- block L^-T` for the lower-triangular `l` (as `(L^-1 block^T)^T`), through the
+    /// transpose scratch `t`; `false` on a zero pivot.
+    fn right_solve_lower_tr(l: &MatrixOf<N, N>, block: &mut MatrixOf<N, N>, t: &mut MatrixOf<N, N>) -> bool {
+        block.transpose_to(t);
+        if !l.solve_lower_triangular_mut(t) {
+            return false;
+        }
+        t.transpose_to(block);
+        true
     }
 
     /// Factor `A + mu I`. Returns `false` when it is not numerically positive definite.
@@ -160,9 +197,19 @@ where
     pub fn factor(&mut self, mu: f64) -> bool {
         let m = self.m;
         let nb = self.nb;
-        let eye = MatrixOf::<N, N>::identity_generic(self.n, self.n) * mu;
+        let n = self.n.value();
+        // `x + mu I`, entry by entry as `x + identity * mu`.
+        let plus_mu = |out: &mut MatrixOf<N, N>, x: &MatrixOf<N, N>| {
+            for c in 0..n {
+                for r in 0..n {
+                    out[(r, c)] = x[(r, c)] + if r == c { mu } else { 0.0 };
+                }
+            }
+        };
         for k in 0..nb {
-            self.w[k].clone_from_slice(&self.b[k]);
+            for (w, b) in self.w[k].iter_mut().zip(&self.b[k]) {
+                w.copy_from(b);
+            }
         }
         for k in 0..2 {
             for l2 in 0..2 {
@@ -170,59 +217,72 @@ where
             }
         }
         for k in 0..nb {
-            self.gw[k][k] += &eye;
+            let g = &mut self.gw[k][k];
+            for c in 0..n {
+                for r in 0..n {
+                    g[(r, c)] += if r == c { mu } else { 0.0 };
+                }
+            }
         }
-        let mut dj = &self.d[0] + &eye;
+        plus_mu(&mut self.dj, &self.d[0]);
         for j in 0..m {
-            let Some(ch) = dj.cholesky() else {
+            if !cholesky_in_place(&mut self.dj) {
                 return false;
-            };
-            let l = ch.l();
+            }
+            // The pivot's factor is `L(j)`; `dj` is then free for the next pivot block.
+            std::mem::swap(&mut self.l[j], &mut self.dj);
+            let l = &self.l[j];
             // X L^-T = (L^-1 X^T)^T.
             if j + 1 < m {
-                let mut t = self.e[j].transpose();
-                if !l.solve_lower_triangular_mut(&mut t) {
+                self.ls[j].copy_from(&self.e[j]);
+                if !Self::right_solve_lower_tr(l, &mut self.ls[j], &mut self.t) {
                     return false;
                 }
-                self.ls[j] = t.transpose();
-                dj = &self.d[j + 1] + &eye - &self.ls[j] * self.ls[j].transpose();
+                self.ls[j].transpose_to(&mut self.t);
+                self.ls[j].mul_to(&self.t, &mut self.prod);
+                plus_mu(&mut self.dj, &self.d[j + 1]);
+                self.dj -= &self.prod;
             } else {
-                dj = eye.clone();
+                self.dj.fill(0.0);
+                for i in 0..n {
+                    self.dj[(i, i)] = mu;
+                }
             }
             for k in 0..nb {
-                let mut t = self.w[k][j].transpose();
-                if !l.solve_lower_triangular_mut(&mut t) {
+                if !Self::right_solve_lower_tr(l, &mut self.w[k][j], &mut self.t) {
                     return false;
                 }
-                self.w[k][j] = t.transpose();
                 if j + 1 < m {
-                    let upd = &self.w[k][j] * self.ls[j].transpose();
-                    self.w[k][j + 1] -= upd;
+                    self.ls[j].transpose_to(&mut self.t);
+                    self.w[k][j].mul_to(&self.t, &mut self.prod);
+                    self.w[k][j + 1] -= &self.prod;
                 }
             }
             for k in 0..nb {
                 for l2 in 0..=k {
-                    let upd = &self.w[k][j] * self.w[l2][j].transpose();
-                    self.gw[k][l2] -= upd;
+                    self.w[l2][j].transpose_to(&mut self.t);
+                    self.w[k][j].mul_to(&self.t, &mut self.prod);
+                    self.gw[k][l2] -= &self.prod;
                 }
             }
-            self.l[j] = l;
         }
-        let Some(c0) = self.gw[0][0].clone().cholesky() else {
+        self.lg[0][0].copy_from(&self.gw[0][0]);
+        if !cholesky_in_place(&mut self.lg[0][0]) {
             return false;
-        };
-        self.lg[0][0] = c0.l();
+        }
         if nb == 2 {
-            let mut t = self.gw[1][0].transpose();
-            if !self.lg[0][0].solve_lower_triangular_mut(&mut t) {
+            let [lg0, lg1] = &mut self.lg;
+            lg1[0].copy_from(&self.gw[1][0]);
+            if !Self::right_solve_lower_tr(&lg0[0], &mut lg1[0], &mut self.t) {
                 return false;
             }
-            self.lg[1][0] = t.transpose();
-            let s = &self.gw[1][1] - &self.lg[1][0] * self.lg[1][0].transpose();
-            let Some(c1) = s.cholesky() else {
+            lg1[0].transpose_to(&mut self.t);
+            lg1[0].mul_to(&self.t, &mut self.prod);
+            lg1[1].copy_from(&self.gw[1][1]);
+            lg1[1] -= &self.prod;
+            if !cholesky_in_place(&mut lg1[1]) {
                 return false;
-            };
-            self.lg[1][1] = c1.l();
+            }
         }
         self.l
             .iter()
@@ -232,42 +292,46 @@ where
 
     /// Solve `(A + mu I) z = r` in place with the factor from the last successful
     /// [`Self::factor`].
-    pub fn solve(&self, r: &mut [VectorOf<N>]) {
+    pub fn solve(&mut self, r: &mut [VectorOf<N>]) {
         let m = self.m;
         let nb = self.nb;
+        let t = &mut self.v1;
         // Forward: L y = r.
         for j in 0..m {
             if j > 0 {
-                let t = &self.ls[j - 1] * &r[j - 1];
-                r[j] -= t;
+                self.ls[j - 1].mul_to(&r[j - 1], t);
+                r[j] -= &*t;
             }
             self.l[j].solve_lower_triangular_mut(&mut r[j]);
             for k in 0..nb {
-                let t = &self.w[k][j] * &r[j];
-                r[m + k] -= t;
+                self.w[k][j].mul_to(&r[j], t);
+                r[m + k] -= &*t;
             }
         }
         self.lg[0][0].solve_lower_triangular_mut(&mut r[m]);
         if nb == 2 {
-            let t = &self.lg[1][0] * &r[m];
-            r[m + 1] -= t;
+            self.lg[1][0].mul_to(&r[m], t);
+            r[m + 1] -= &*t;
             self.lg[1][1].solve_lower_triangular_mut(&mut r[m + 1]);
             // Backward: L^T z = y.
             self.lg[1][1].tr_solve_lower_triangular_mut(&mut r[m + 1]);
-            let t = self.lg[1][0].tr_mul(&r[m + 1]);
-            r[m] -= t;
+            self.lg[1][0].tr_mul_to(&r[m + 1], t);
+            r[m] -= &*t;
         }
         self.lg[0][0].tr_solve_lower_triangular_mut(&mut r[m]);
+        let acc = &mut self.v2;
         for j in (0..m).rev() {
-            let mut t = r[j].clone();
+            acc.copy_from(&r[j]);
             for k in 0..nb {
-                t -= self.w[k][j].tr_mul(&r[m + k]);
+                self.w[k][j].tr_mul_to(&r[m + k], t);
+                *acc -= &*t;
             }
             if j + 1 < m {
-                t -= self.ls[j].tr_mul(&r[j + 1]);
+                self.ls[j].tr_mul_to(&r[j + 1], t);
+                *acc -= &*t;
             }
-            self.l[j].tr_solve_lower_triangular_mut(&mut t);
-            r[j] = t;
+            self.l[j].tr_solve_lower_triangular_mut(acc);
+            r[j].copy_from(acc);
         }
     }
 }

@@ -2,8 +2,10 @@
 //! control `u = argmin_u |W (x' - f(x, u))|^2`, optionally within box limits, by a
 //! projected Levenberg-Marquardt iteration on `f_u`.
 
+use crate::ddp::kernels::{cholesky_in_place, cholesky_solve_mut};
 use crate::model::{
-    Alloc, Allocator, DefaultAllocator, Dim, DimName, Dynamics, Linearization, MatrixOf, VectorOf,
+    Alloc, Allocator, Contraction, DefaultAllocator, Dim, DimName, Dynamics, Linearization, MatrixOf,
+    VectorOf, zeros, zeros_mat,
 };
 use nalgebra::OVector;
 
@@ -93,28 +95,17 @@ where
     }
 }
 
+/// `free` <- the free set of a box-constrained problem with gradient `g` at `u`.
 #[inline]
-fn clamp<U: Dim>(u: &VectorOf<U>, bounds: &Option<(VectorOf<U>, VectorOf<U>)>) -> VectorOf<U>
-where
-    DefaultAllocator: Allocator<U>,
-{
-    match bounds {
-        Some((lo, hi)) => u.zip_zip_map(lo, hi, |v, l, h| v.max(l).min(h)),
-        None => u.clone(),
-    }
-}
-
-/// Free set of a box-constrained problem with gradient `g` at `u`.
-#[inline]
-fn free_set<U: Dim>(
+fn set_free<U: Dim>(
+    free: &mut OVector<bool, U>,
     u: &VectorOf<U>,
     g: &VectorOf<U>,
     bounds: &Option<(VectorOf<U>, VectorOf<U>)>,
-) -> OVector<bool, U>
-where
+) where
     DefaultAllocator: Allocator<U>,
 {
-    let mut free = u.map(|_| true);
+    free.fill(true);
     if let Some((lo, hi)) = bounds {
         for j in 0..u.len() {
             let at_lo = u[j] <= lo[j] && g[j] > 0.0;
@@ -122,7 +113,6 @@ where
             free[j] = !(at_lo || at_hi || lo[j] == hi[j]);
         }
     }
-    free
 }
 
 /// Replace the rows and columns of fixed components by the identity (and the right-hand
@@ -150,9 +140,89 @@ pub(crate) fn restrict<U: Dim, C: Dim>(
     }
 }
 
+/// The temporaries of [`solve_into`] and [`control_derivatives_into`], sized once for states
+/// of dimension `X` and controls of dimension `U`.
+#[derive(Clone, Debug)]
+pub struct Scratch<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    w2: VectorOf<X>,
+    r: VectorOf<X>,
+    rw: VectorOf<X>,
+    xn: VectorOf<X>,
+    wfu: MatrixOf<X, U>,
+    fut_w2: MatrixOf<U, X>,
+    h: MatrixOf<U, U>,
+    hm: MatrixOf<U, U>,
+    hc: MatrixOf<U, U>,
+    g: VectorOf<U>,
+    du: VectorOf<U>,
+    un: VectorOf<U>,
+    ct: Contraction<X, U>,
+}
+
+impl<X: Dim, U: Dim> Scratch<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    /// Scratch for states of dimension `x` and controls of dimension `u`.
+    pub fn new(x: X, u: U) -> Self {
+        Scratch {
+            w2: zeros(x),
+            r: zeros(x),
+            rw: zeros(x),
+            xn: zeros(x),
+            wfu: zeros_mat(x, u),
+            fut_w2: zeros_mat(u, x),
+            h: zeros_mat(u, u),
+            hm: zeros_mat(u, u),
+            hc: zeros_mat(u, u),
+            g: zeros(u),
+            du: zeros(u),
+            un: zeros(u),
+            ct: Contraction::zeros_of(x, u),
+        }
+    }
+}
+
+/// `out = clamp(u)` within `bounds` (a copy without them).
+fn clamp_into<U: Dim>(out: &mut VectorOf<U>, u: &VectorOf<U>, bounds: &Option<(VectorOf<U>, VectorOf<U>)>)
+where
+    DefaultAllocator: Allocator<U>,
+{
+    match bounds {
+        Some((lo, hi)) => {
+            for j in 0..u.len() {
+                out[j] = u[j].max(lo[j]).min(hi[j]);
+            }
+        }
+        None => out.copy_from(u),
+    }
+}
+
+/// `out = a * b` entry by entry (`a.component_mul(b)` in place).
+pub(crate) fn component_mul_into<X: Dim>(out: &mut VectorOf<X>, a: &VectorOf<X>, b: &VectorOf<X>)
+where
+    DefaultAllocator: Allocator<X>,
+{
+    for i in 0..a.len() {
+        out[i] = a[i] * b[i];
+    }
+}
+
+/// `1/2 |W r|^2` as `1/2 r . (r * w2)`, `rw` scratch.
+fn half_weighted_norm<X: Dim>(r: &VectorOf<X>, w2: &VectorOf<X>, rw: &mut VectorOf<X>) -> f64
+where
+    DefaultAllocator: Allocator<X>,
+{
+    component_mul_into(rw, r, w2);
+    0.5 * r.dot(rw)
+}
+
 /// Solve the least-squares inverse dynamics `argmin_u |W (x' - f(x, u))|^2` (§III-B) from
 /// the warm start `u0`, by projected Levenberg-Marquardt on `f_u` (one Gauss-Newton step is
-/// exact when `f` is affine in `u`). Allocation-free for compile-time sizes.
+/// exact when `f` is affine in `u`). See [`solve_into`].
 pub fn solve<D, X: Dim, U: Dim>(
     d: &D,
     x: &VectorOf<X>,
@@ -164,98 +234,134 @@ where
     D: Dynamics<X, U> + ?Sized,
     DefaultAllocator: Alloc<X, U>,
 {
-    let w2 = opts.weights.component_mul(&opts.weights);
-    let mut u = clamp(u0, &opts.bounds);
+    let (xd, ud) = (x.shape_generic().0, u0.shape_generic().0);
+    let mut out = InverseDynamics {
+        u: zeros(ud),
+        lin: Linearization::zeros(xd, ud),
+        free: OVector::<bool, U>::from_element_generic(ud, nalgebra::Const::<1>, true),
+        iterations: 0,
+        converged: false,
+    };
+    solve_into(d, x, x_next, u0, opts, &mut out, &mut Scratch::new(xd, ud));
+    out
+}
+
+/// [`solve`] written into `out` (`u0` may not be `out.u`), with the temporaries in `s`: nothing
+/// is allocated once the model's in-place methods allocate nothing.
+pub fn solve_into<D, X: Dim, U: Dim>(
+    d: &D,
+    x: &VectorOf<X>,
+    x_next: &VectorOf<X>,
+    u0: &VectorOf<U>,
+    opts: &InverseDynamicsOptions<X, U>,
+    out: &mut InverseDynamics<X, U>,
+    s: &mut Scratch<X, U>,
+) where
+    D: Dynamics<X, U> + ?Sized,
+    DefaultAllocator: Alloc<X, U>,
+{
+    component_mul_into(&mut s.w2, &opts.weights, &opts.weights);
+    let u = &mut out.u;
+    clamp_into(u, u0, &opts.bounds);
     if !u.iter().all(|v| v.is_finite()) {
-        u = clamp(&u.map(|_| 0.0), &opts.bounds);
+        s.un.fill(0.0);
+        clamp_into(u, &s.un, &opts.bounds);
     }
     let nu = u.len();
-    let mut lin = d.linearize(x, &u);
-    let mut r = x_next - &lin.next;
-    let mut f = 0.5 * r.dot(&r.component_mul(&w2));
+    let lin = &mut out.lin;
+    d.linearize_into(x, u, lin);
+    s.r.copy_from(x_next);
+    s.r -= &lin.next;
+    let mut f = half_weighted_norm(&s.r, &s.w2, &mut s.rw);
     let mut mu = 1e-12;
-    let mut free = u.map(|_| true);
-    let mut converged = false;
-    let mut iterations = 0;
+    let free = &mut out.free;
+    free.fill(true);
+    out.converged = false;
+    out.iterations = 0;
     if !f.is_finite() {
-        return InverseDynamics {
-            u,
-            lin,
-            free,
-            iterations,
-            converged,
-        };
+        return;
     }
-    while iterations < opts.max_iterations {
-        iterations += 1;
+    while out.iterations < opts.max_iterations {
+        out.iterations += 1;
         // Weighted Jacobian J = W f_u: H = J^T J, gradient of F = 1/2 |W r|^2 is -J^T W r.
-        let (xd, ud) = lin.fu.shape_generic();
-        let wfu = MatrixOf::<X, U>::from_fn_generic(xd, ud, |i, j| w2[i] * lin.fu[(i, j)]);
-        let mut h = lin.fu.tr_mul(&wfu);
-        let g = -wfu.tr_mul(&r);
-        if opts.second_order {
-            let ct = d.contract_hessian(x, &u, &r.component_mul(&w2));
-            let hn = &h - &ct.uu;
-            if hn.iter().all(|v| v.is_finite()) && hn.clone().cholesky().is_some() {
-                h = hn;
+        for j in 0..nu {
+            for i in 0..s.w2.len() {
+                s.wfu[(i, j)] = s.w2[i] * lin.fu[(i, j)];
             }
         }
-        free = free_set(&u, &g, &opts.bounds);
+        lin.fu.tr_mul_to(&s.wfu, &mut s.h);
+        s.wfu.tr_mul_to(&s.r, &mut s.g);
+        s.g.neg_mut();
+        if opts.second_order {
+            component_mul_into(&mut s.rw, &s.r, &s.w2);
+            d.contract_hessian_into(x, u, &s.rw, &mut s.ct);
+            // The Newton matrix f_u^T W^2 f_u - w . f_uu, where it is positive definite.
+            s.hm.copy_from(&s.h);
+            s.hm -= &s.ct.uu;
+            if s.hm.iter().all(|v| v.is_finite()) {
+                s.hc.copy_from(&s.hm);
+                if cholesky_in_place(&mut s.hc) {
+                    s.h.copy_from(&s.hm);
+                }
+            }
+        }
+        set_free(free, u, &s.g, &opts.bounds);
         let scale = (0..nu)
-            .map(|j| h[(j, j)])
+            .map(|j| s.h[(j, j)])
             .fold(0.0, f64::max)
             .max(f64::MIN_POSITIVE);
         let mut accepted = false;
         while mu < 1e10 {
-            let mut hm = h.clone();
+            s.hm.copy_from(&s.h);
             for j in 0..nu {
-                hm[(j, j)] += mu * (h[(j, j)] + 1e-6 * scale);
+                s.hm[(j, j)] += mu * (s.h[(j, j)] + 1e-6 * scale);
             }
-            let mut rhs = -&g;
-            restrict(&mut hm, &mut rhs, &free);
-            let Some(ch) = hm.cholesky() else {
-                mu *= 10.0;
-                continue;
-            };
-            let du = ch.solve(&rhs);
-            if !du.iter().all(|v| v.is_finite()) {
+            s.du.copy_from(&s.g);
+            s.du.neg_mut();
+            restrict(&mut s.hm, &mut s.du, free);
+            if !cholesky_in_place(&mut s.hm) {
                 mu *= 10.0;
                 continue;
             }
-            if du.amax() <= opts.tolerance * (1.0 + u.amax()) {
-                converged = true;
+            cholesky_solve_mut(&s.hm, &mut s.du);
+            if !s.du.iter().all(|v| v.is_finite()) {
+                mu *= 10.0;
+                continue;
+            }
+            if s.du.amax() <= opts.tolerance * (1.0 + u.amax()) {
+                out.converged = true;
                 break;
             }
-            let un = clamp(&(&u + du), &opts.bounds);
-            let rn = x_next - d.step(x, &un);
-            let fn_ = 0.5 * rn.dot(&rn.component_mul(&w2));
+            for j in 0..nu {
+                s.du[j] += u[j];
+            }
+            clamp_into(&mut s.un, &s.du, &opts.bounds);
+            d.step_into(x, &s.un, &mut s.xn);
+            for i in 0..s.xn.len() {
+                s.xn[i] = x_next[i] - s.xn[i];
+            }
+            let fn_ = half_weighted_norm(&s.xn, &s.w2, &mut s.rw);
             // Near the solution the objective changes at the level of its rounding error:
             // accept a step that does not increase it by more than that.
             if fn_.is_finite() && fn_ <= f + 8.0 * f64::EPSILON * f {
-                u = un;
+                u.copy_from(&s.un);
                 mu = (mu / 10.0).max(1e-15);
                 accepted = true;
                 break;
             }
             mu *= 10.0;
         }
-        if converged || !accepted {
+        if out.converged || !accepted {
             break;
         }
-        lin = d.linearize(x, &u);
-        r = x_next - &lin.next;
-        f = 0.5 * r.dot(&r.component_mul(&w2));
+        d.linearize_into(x, u, lin);
+        s.r.copy_from(x_next);
+        s.r -= &lin.next;
+        f = half_weighted_norm(&s.r, &s.w2, &mut s.rw);
         if f == 0.0 {
-            converged = true;
+            out.converged = true;
             break;
         }
-    }
-    InverseDynamics {
-        u,
-        lin,
-        free,
-        iterations,
-        converged,
     }
 }
 
@@ -266,6 +372,7 @@ where
 /// `contraction` holds `(w . f_uu, w . f_ux)` for `w = W^2 psi` (exact derivative) or `None`
 /// for the Gauss-Newton approximation `du = (f_u^T W^2 f_u)^-1 f_u^T W^2 (dx' - f_x dx)`,
 /// which is exact when `psi = 0` or `f` is affine in `u` with constant `f_u`.
+/// See [`control_derivatives_into`].
 #[allow(clippy::type_complexity)]
 pub fn control_derivatives<X: Dim, U: Dim>(
     id: &InverseDynamics<X, U>,
@@ -275,41 +382,78 @@ pub fn control_derivatives<X: Dim, U: Dim>(
 where
     DefaultAllocator: Alloc<X, U>,
 {
-    let w2 = weights.component_mul(weights);
+    let (xd, ud) = id.lin.fu.shape_generic();
+    let (mut du_a, mut du_b) = (zeros_mat(ud, xd), zeros_mat(ud, xd));
+    let mut s = Scratch::new(xd, ud);
+    control_derivatives_into(id, weights, contraction, &mut du_a, &mut du_b, &mut s);
+    (du_a, du_b)
+}
+
+/// [`control_derivatives`] written into `du_a` (`du/dx`) and `du_b` (`du/dx'`), with the
+/// temporaries in `s`.
+#[allow(clippy::type_complexity)]
+pub fn control_derivatives_into<X: Dim, U: Dim>(
+    id: &InverseDynamics<X, U>,
+    weights: &VectorOf<X>,
+    contraction: Option<(&MatrixOf<U, U>, &MatrixOf<U, X>)>,
+    du_a: &mut MatrixOf<U, X>,
+    du_b: &mut MatrixOf<U, X>,
+    s: &mut Scratch<X, U>,
+) where
+    DefaultAllocator: Alloc<X, U>,
+{
+    component_mul_into(&mut s.w2, weights, weights);
     let fu = &id.lin.fu;
-    let (xd, ud) = fu.shape_generic();
-    let nu = fu.ncols();
-    let fut_w2 = MatrixOf::<U, X>::from_fn_generic(ud, xd, |j, i| fu[(i, j)] * w2[i]);
-    let gn = &fut_w2 * fu;
+    let (nx, nu) = (fu.nrows(), fu.ncols());
+    for i in 0..nx {
+        for j in 0..nu {
+            s.fut_w2[(j, i)] = fu[(i, j)] * s.w2[i];
+        }
+    }
+    // The Gauss-Newton matrix f_u^T W^2 f_u.
+    s.fut_w2.mul_to(fu, &mut s.h);
     let scale = (0..nu)
-        .map(|j| gn[(j, j)])
+        .map(|j| s.h[(j, j)])
         .fold(0.0, f64::max)
         .max(f64::MIN_POSITIVE);
-    let attempt = |m: &MatrixOf<U, U>, extra: Option<&MatrixOf<U, X>>| {
-        let mut m = m.clone();
+    // Solve (m + 1e-12 scale I) [du_a du_b] = [-f_u^T W^2 f_x (+ cux), f_u^T W^2] on the free
+    // components; `m` is `s.hm` on entry.
+    let attempt = |s: &mut Scratch<X, U>,
+                   du_a: &mut MatrixOf<U, X>,
+                   du_b: &mut MatrixOf<U, X>,
+                   extra: Option<&MatrixOf<U, X>>| {
         for j in 0..nu {
-            m[(j, j)] += 1e-12 * scale;
+            s.hm[(j, j)] += 1e-12 * scale;
         }
-        let mut rhs_b = fut_w2.clone();
-        let mut rhs_a = -(&fut_w2 * &id.lin.fx);
+        du_b.copy_from(&s.fut_w2);
+        s.fut_w2.mul_to(&id.lin.fx, du_a);
+        du_a.neg_mut();
         if let Some(cux) = extra {
-            rhs_a += cux;
+            *du_a += cux;
         }
-        let mut m2 = m.clone();
-        restrict(&mut m, &mut rhs_a, &id.free);
-        restrict(&mut m2, &mut rhs_b, &id.free);
-        let ch = m.cholesky()?;
-        Some((ch.solve(&rhs_a), ch.solve(&rhs_b)))
+        restrict(&mut s.hm, du_a, &id.free);
+        for j in 0..nu {
+            if !id.free[j] {
+                du_b.row_mut(j).fill(0.0);
+            }
+        }
+        if !cholesky_in_place(&mut s.hm) {
+            return false;
+        }
+        cholesky_solve_mut(&s.hm, du_a);
+        cholesky_solve_mut(&s.hm, du_b);
+        true
     };
-    if let Some((cuu, cux)) = contraction
-        && let Some(r) = attempt(&(&gn - cuu), Some(cux))
-    {
-        return r;
+    if let Some((cuu, cux)) = contraction {
+        s.hm.copy_from(&s.h);
+        s.hm -= cuu;
+        if attempt(s, du_a, du_b, Some(cux)) {
+            return;
+        }
     }
-    attempt(&gn, None).unwrap_or_else(|| {
-        (
-            MatrixOf::<U, X>::zeros_generic(ud, xd),
-            MatrixOf::<U, X>::zeros_generic(ud, xd),
-        )
-    })
+    s.hm.copy_from(&s.h);
+    if !attempt(s, du_a, du_b, None) {
+        du_a.fill(0.0);
+        du_b.fill(0.0);
+    }
 }

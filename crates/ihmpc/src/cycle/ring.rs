@@ -229,10 +229,27 @@ pub(crate) fn successor<X: Dim>(states: &[VectorOf<X>], shift: &VectorOf<X>, i: 
 where
     DefaultAllocator: Allocator<X>,
 {
+    let mut out = shift.clone();
+    successor_into(states, shift, i, &mut out);
+    out
+}
+
+/// [`successor`] written into `out`.
+#[inline]
+pub(crate) fn successor_into<X: Dim>(
+    states: &[VectorOf<X>],
+    shift: &VectorOf<X>,
+    i: usize,
+    out: &mut VectorOf<X>,
+) where
+    DefaultAllocator: Allocator<X>,
+{
     if i + 1 < states.len() {
-        states[i + 1].clone()
+        out.copy_from(&states[i + 1]);
     } else {
-        &states[0] + shift
+        for j in 0..out.len() {
+            out[j] = states[0][j] + shift[j];
+        }
     }
 }
 

@@ -2,11 +2,12 @@
 
 use super::blocktri::{CyclicBlockCholesky, Slot};
 use super::invdyn::{self, InverseDynamics};
-use super::ring::successor;
+use super::ring::successor_into;
 use super::{Closure, ControlDerivative, CycleOptions, LimitCycle, Ring, StageReport, StopReason};
 use crate::error::{Error, Result};
 use crate::model::{
-    Alloc, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf, RunningCost, VectorOf, zeros,
+    Alloc, Contraction, CostQuadratic, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf, RunningCost,
+    VectorOf, zeros, zeros_mat,
 };
 use std::time::Instant;
 
@@ -23,8 +24,9 @@ where
 
 /// The Levenberg-Marquardt optimiser of the penalty objective
 /// `sum_i [ l(x(i), u(i)) + lambda |W psi(i)|^2 ]` over the ring (§III-B), with its
-/// workspace, sized once by the ring and the model: for compile-time sizes no step
-/// allocates (runtime-sized blocks allocate their temporaries).
+/// workspace, sized once by the ring and the model: no step allocates, for compile-time and
+/// run-time sizes alike, once the model's in-place methods (`step_into`, `linearize_into`,
+/// `quadratize_into`, `contract_hessian_into`) allocate nothing.
 ///
 /// [`super::optimize`] drives it through the `lambda` continuation; a caller wanting full
 /// control runs [`CycleOptimizer::run_stage`] itself.
@@ -46,6 +48,78 @@ where
     grad: Vec<VectorOf<X>>,
     step: Vec<VectorOf<X>>,
     system: CyclicBlockCholesky<X>,
+    /// The temporaries of every iteration, sized once.
+    scratch: Scratch<X, U>,
+}
+
+/// The temporaries of [`CycleOptimizer`]'s evaluations and assembly, sized once by the model,
+/// so that no iteration allocates whatever the kind of sizes.
+struct Scratch<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    inverse_dynamics: invdyn::Scratch<X, U>,
+    /// `W^2` as a vector and as a diagonal matrix; the shift mask and its complement as
+    /// diagonal matrices; the identity.
+    w2: VectorOf<X>,
+    w2m: MatrixOf<X, X>,
+    mask: MatrixOf<X, X>,
+    fixed: MatrixOf<X, X>,
+    eye: MatrixOf<X, X>,
+    /// A successor state; `W^2 psi`; the gradients of a point's two states.
+    next: VectorOf<X>,
+    wpsi: VectorOf<X>,
+    ga: VectorOf<X>,
+    gb: VectorOf<X>,
+    gv: VectorOf<X>,
+    q: CostQuadratic<X, U>,
+    ct: Contraction<X, U>,
+    du_a: MatrixOf<U, X>,
+    du_b: MatrixOf<U, X>,
+    luu_a: MatrixOf<U, X>,
+    luu_b: MatrixOf<U, X>,
+    ja: MatrixOf<X, X>,
+    jb: MatrixOf<X, X>,
+    haa: MatrixOf<X, X>,
+    hab: MatrixOf<X, X>,
+    hbb: MatrixOf<X, X>,
+    m1: MatrixOf<X, X>,
+    m2: MatrixOf<X, X>,
+}
+
+impl<X: Dim, U: Dim> Scratch<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    fn new(weights: &VectorOf<X>, mask: &VectorOf<X>, xd: X, ud: U) -> Self {
+        let w2 = weights.component_mul(weights);
+        Scratch {
+            inverse_dynamics: invdyn::Scratch::new(xd, ud),
+            w2m: MatrixOf::<X, X>::from_diagonal(&w2),
+            w2,
+            mask: MatrixOf::<X, X>::from_diagonal(mask),
+            fixed: MatrixOf::<X, X>::from_diagonal(&mask.map(|m| 1.0 - m)),
+            eye: MatrixOf::<X, X>::identity_generic(xd, xd),
+            next: zeros(xd),
+            wpsi: zeros(xd),
+            ga: zeros(xd),
+            gb: zeros(xd),
+            gv: zeros(xd),
+            q: CostQuadratic::zeros(xd, ud),
+            ct: Contraction::zeros_of(xd, ud),
+            du_a: zeros_mat(ud, xd),
+            du_b: zeros_mat(ud, xd),
+            luu_a: zeros_mat(ud, xd),
+            luu_b: zeros_mat(ud, xd),
+            ja: zeros_mat(xd, xd),
+            jb: zeros_mat(xd, xd),
+            haa: zeros_mat(xd, xd),
+            hab: zeros_mat(xd, xd),
+            hbb: zeros_mat(xd, xd),
+            m1: zeros_mat(xd, xd),
+            m2: zeros_mat(xd, xd),
+        }
+    }
 }
 
 impl<X: Dim, U: Dim> CycleOptimizer<X, U>
@@ -148,7 +222,7 @@ where
         let blocks = system.blocks();
         let mut me = CycleOptimizer {
             opts: opts.clone(),
-            mask,
+            mask: mask.clone(),
             free_shift,
             states: init.states.clone(),
             shift: init.shift.clone(),
@@ -159,6 +233,7 @@ where
             grad: vec![zeros(xd); blocks],
             step: vec![zeros(xd); blocks],
             system,
+            scratch: Scratch::new(&opts.inverse_dynamics.weights, &mask, xd, ud),
         };
         if let Err(i) = me.evaluate_trial(d, c) {
             return Err(Error::NonFinite(format!(
@@ -197,16 +272,19 @@ where
         C: RunningCost<X, U> + ?Sized,
     {
         let n = self.trial_states.len();
+        let xn = &mut self.scratch.next;
         for i in 0..n {
+            successor_into(&self.trial_states, &self.trial_shift, i, xn);
             let x = &self.trial_states[i];
-            let xn = successor(&self.trial_states, &self.trial_shift, i);
-            let id = invdyn::solve(d, x, &xn, &self.points[i].id.u, &self.opts.inverse_dynamics);
-            let psi = id.residual(&xn);
-            let cost = c.cost(x, &id.u);
-            if !(id.is_finite() && cost.is_finite()) {
+            let p = &mut self.trial_points[i];
+            let (u0, opts) = (&self.points[i].id.u, &self.opts.inverse_dynamics);
+            invdyn::solve_into(d, x, xn, u0, opts, &mut p.id, &mut self.scratch.inverse_dynamics);
+            p.psi.copy_from(xn);
+            p.psi -= &p.id.lin.next;
+            p.cost = c.cost(x, &p.id.u);
+            if !(p.id.is_finite() && p.cost.is_finite()) {
                 return Err(i);
             }
-            self.trial_points[i] = Point { id, psi, cost };
         }
         Ok(())
     }
@@ -217,26 +295,28 @@ where
         std::mem::swap(&mut self.shift, &mut self.trial_shift);
     }
 
-    /// Penalty objective of `points`.
-    fn penalty(&self, points: &[Point<X, U>], lambda: f64) -> f64 {
-        let w2 = self
-            .opts
-            .inverse_dynamics
-            .weights
-            .component_mul(&self.opts.inverse_dynamics.weights);
-        points
-            .iter()
-            .map(|p| p.cost + lambda * p.psi.dot(&p.psi.component_mul(&w2)))
-            .sum()
+    /// Penalty objective of `points` (`tmp`: scratch).
+    fn penalty(points: &[Point<X, U>], w2: &VectorOf<X>, tmp: &mut VectorOf<X>, lambda: f64) -> f64 {
+        let mut total = -0.0;
+        for p in points {
+            invdyn::component_mul_into(tmp, &p.psi, w2);
+            total += p.cost + lambda * p.psi.dot(tmp);
+        }
+        total
     }
 
     /// Penalty objective at the current points.
-    fn objective(&self, lambda: f64) -> f64 {
-        self.penalty(&self.points, lambda)
+    fn objective(&mut self, lambda: f64) -> f64 {
+        Self::penalty(&self.points, &self.scratch.w2, &mut self.scratch.wpsi, lambda)
     }
 
-    fn trial_objective(&self, lambda: f64) -> f64 {
-        self.penalty(&self.trial_points, lambda)
+    fn trial_objective(&mut self, lambda: f64) -> f64 {
+        Self::penalty(
+            &self.trial_points,
+            &self.scratch.w2,
+            &mut self.scratch.wpsi,
+            lambda,
+        )
     }
 
     #[inline]
@@ -257,74 +337,119 @@ where
     {
         let n = self.states.len();
         let w = &self.opts.inverse_dynamics.weights;
-        let w2 = w.component_mul(w);
-        let w2m = MatrixOf::<X, X>::from_diagonal(&w2);
-        let mask = MatrixOf::<X, X>::from_diagonal(&self.mask);
-        let (xd, _) = self.mask.shape_generic();
-        let eye = MatrixOf::<X, X>::identity_generic(xd, xd);
+        let t = &mut self.scratch;
         self.system.clear();
         self.grad.iter_mut().for_each(|g| g.fill(0.0));
+        let two_lambda = 2.0 * lambda;
         for i in 0..n {
             let p = &self.points[i];
             let x = &self.states[i];
             let lin = &p.id.lin;
-            let (du_a, du_b) = match self.opts.control_derivative {
-                ControlDerivative::GaussNewton => invdyn::control_derivatives(&p.id, w, None),
+            let ids = &mut t.inverse_dynamics;
+            match self.opts.control_derivative {
+                ControlDerivative::GaussNewton => {
+                    invdyn::control_derivatives_into(&p.id, w, None, &mut t.du_a, &mut t.du_b, ids)
+                }
                 ControlDerivative::Exact => {
-                    let ct = d.contract_hessian(x, &p.id.u, &p.psi.component_mul(&w2));
-                    invdyn::control_derivatives(&p.id, w, Some((&ct.uu, &ct.ux)))
+                    invdyn::component_mul_into(&mut t.wpsi, &p.psi, &t.w2);
+                    d.contract_hessian_into(x, &p.id.u, &t.wpsi, &mut t.ct);
+                    let contraction = Some((&t.ct.uu, &t.ct.ux));
+                    invdyn::control_derivatives_into(&p.id, w, contraction, &mut t.du_a, &mut t.du_b, ids)
                 }
             };
-            // Total Jacobians of psi = b - f(a, u(a, b)).
-            let ja = -&lin.fx - &lin.fu * &du_a;
-            let jb = &eye - &lin.fu * &du_b;
-            let q = c.quadratize(x, &p.id.u);
-            let wpsi = p.psi.component_mul(&w2);
-            let ga = &q.lx + du_a.tr_mul(&q.lu) + 2.0 * lambda * ja.tr_mul(&wpsi);
-            let gb = du_b.tr_mul(&q.lu) + 2.0 * lambda * jb.tr_mul(&wpsi);
+            // Total Jacobians of psi = b - f(a, u(a, b)): ja = -f_x - f_u du_a, jb = I - f_u du_b.
+            lin.fu.mul_to(&t.du_a, &mut t.m1);
+            t.ja.copy_from(&lin.fx);
+            t.ja.neg_mut();
+            t.ja -= &t.m1;
+            lin.fu.mul_to(&t.du_b, &mut t.m1);
+            t.jb.copy_from(&t.eye);
+            t.jb -= &t.m1;
+            c.quadratize_into(x, &p.id.u, &mut t.q);
+            let q = &t.q;
+            invdyn::component_mul_into(&mut t.wpsi, &p.psi, &t.w2);
+            // ga = l_x + du_a^T l_u + 2 lambda ja^T W^2 psi; gb = du_b^T l_u + 2 lambda jb^T W^2 psi.
+            t.ga.copy_from(&q.lx);
+            t.du_a.tr_mul_to(&q.lu, &mut t.gv);
+            t.ga += &t.gv;
+            t.ja.tr_mul_to(&t.wpsi, &mut t.gv);
+            t.gv *= two_lambda;
+            t.ga += &t.gv;
+            t.du_b.tr_mul_to(&q.lu, &mut t.gb);
+            t.jb.tr_mul_to(&t.wpsi, &mut t.gv);
+            t.gv *= two_lambda;
+            t.gb += &t.gv;
             // Cost Hessian through the linear control map u = u0 + du_a da + du_b db.
-            let luu_a = &q.luu * &du_a;
-            let luu_b = &q.luu * &du_b;
-            let lux_t_b = q.lux.tr_mul(&du_b);
-            let haa = &q.lxx
-                + du_a.tr_mul(&q.lux)
-                + q.lux.tr_mul(&du_a)
-                + du_a.tr_mul(&luu_a)
-                + 2.0 * lambda * ja.tr_mul(&(&w2m * &ja));
-            let hab = lux_t_b + du_a.tr_mul(&luu_b) + 2.0 * lambda * ja.tr_mul(&(&w2m * &jb));
-            let hbb = du_b.tr_mul(&luu_b) + 2.0 * lambda * jb.tr_mul(&(&w2m * &jb));
-            let ok = [ga.iter(), gb.iter()]
+            q.luu.mul_to(&t.du_a, &mut t.luu_a);
+            q.luu.mul_to(&t.du_b, &mut t.luu_b);
+            // haa = l_xx + du_a^T l_ux + l_ux^T du_a + du_a^T luu_a + 2 lambda ja^T W^2 ja.
+            t.haa.copy_from(&q.lxx);
+            t.du_a.tr_mul_to(&q.lux, &mut t.m1);
+            t.haa += &t.m1;
+            q.lux.tr_mul_to(&t.du_a, &mut t.m1);
+            t.haa += &t.m1;
+            t.du_a.tr_mul_to(&t.luu_a, &mut t.m1);
+            t.haa += &t.m1;
+            t.w2m.mul_to(&t.ja, &mut t.m2);
+            t.ja.tr_mul_to(&t.m2, &mut t.m1);
+            t.m1 *= two_lambda;
+            t.haa += &t.m1;
+            // hab = l_ux^T du_b + du_a^T luu_b + 2 lambda ja^T W^2 jb.
+            q.lux.tr_mul_to(&t.du_b, &mut t.hab);
+            t.du_a.tr_mul_to(&t.luu_b, &mut t.m1);
+            t.hab += &t.m1;
+            t.w2m.mul_to(&t.jb, &mut t.m2);
+            t.ja.tr_mul_to(&t.m2, &mut t.m1);
+            t.m1 *= two_lambda;
+            t.hab += &t.m1;
+            // hbb = du_b^T luu_b + 2 lambda jb^T W^2 jb (W^2 jb is still in m2).
+            t.du_b.tr_mul_to(&t.luu_b, &mut t.hbb);
+            t.jb.tr_mul_to(&t.m2, &mut t.m1);
+            t.m1 *= two_lambda;
+            t.hbb += &t.m1;
+            let ok = [t.ga.iter(), t.gb.iter()]
                 .into_iter()
                 .flatten()
                 .all(|v| v.is_finite())
-                && [haa.iter(), hab.iter(), hbb.iter()]
+                && [t.haa.iter(), t.hab.iter(), t.hbb.iter()]
                     .into_iter()
                     .flatten()
                     .all(|v| v.is_finite());
             if !ok {
                 return false;
             }
-            let (sa, sb) = (self.slot(i), self.slot((i + 1) % n));
+            let slot = |i: usize| {
+                if i + 1 < n {
+                    Slot::Chain(i)
+                } else {
+                    Slot::Border(0)
+                }
+            };
+            let (sa, sb) = (slot(i), slot((i + 1) % n));
             let (ia, ib) = (self.system.index(sa), self.system.index(sb));
-            self.grad[ia] += &ga;
-            self.grad[ib] += &gb;
-            self.system.add(sa, sa, &haa);
-            self.system.add(sb, sb, &hbb);
-            let hab_t = hab.transpose();
-            self.system.add(sb, sa, &hab_t);
+            self.grad[ia] += &t.ga;
+            self.grad[ib] += &t.gb;
+            self.system.add(sa, sa, &t.haa);
+            self.system.add(sb, sb, &t.hbb);
+            // The block (b, a) is hab^T: stored as (a, b) = hab, transposed by `add`.
+            self.system.add(sa, sb, &t.hab);
             if self.free_shift && i + 1 == n {
                 let ss = Slot::Border(1);
                 let is = self.system.index(ss);
-                self.grad[is] += &mask * &gb;
-                self.system.add(ss, ss, &(&mask * &hbb * &mask));
-                self.system.add(ss, sb, &(&mask * &hbb));
-                self.system.add(ss, sa, &(&mask * &hab_t));
+                t.mask.mul_to(&t.gb, &mut t.gv);
+                self.grad[is] += &t.gv;
+                t.mask.mul_to(&t.hbb, &mut t.m1);
+                t.m1.mul_to(&t.mask, &mut t.m2);
+                self.system.add(ss, ss, &t.m2);
+                self.system.add(ss, sb, &t.m1);
+                t.hab.transpose_to(&mut t.m2);
+                t.mask.mul_to(&t.m2, &mut t.m1);
+                self.system.add(ss, sa, &t.m1);
             }
         }
         if self.free_shift {
             // Coordinates of the shift that are not optimised: unit diagonal, zero gradient.
-            let fixed = MatrixOf::<X, X>::from_diagonal(&self.mask.map(|m| 1.0 - m));
-            self.system.add(Slot::Border(1), Slot::Border(1), &fixed);
+            self.system.add(Slot::Border(1), Slot::Border(1), &t.fixed);
         }
         true
     }
@@ -352,7 +477,8 @@ where
         self.trial_shift.copy_from(&self.shift);
         if self.free_shift {
             let k = self.system.index(Slot::Border(1));
-            self.trial_shift += self.step[k].component_mul(&self.mask);
+            invdyn::component_mul_into(&mut self.scratch.gv, &self.step[k], &self.mask);
+            self.trial_shift += &self.scratch.gv;
         }
     }
 
@@ -399,7 +525,9 @@ where
             rep
         };
         // Re-evaluate (warm-started) at the current ring.
-        self.trial_states.clone_from_slice(&self.states);
+        for (t, x) in self.trial_states.iter_mut().zip(&self.states) {
+            t.copy_from(x);
+        }
         self.trial_shift.copy_from(&self.shift);
         let valid = lambda.is_finite() && lambda > 0.0;
         if !valid || self.evaluate_trial(d, c).is_err() {
@@ -410,7 +538,8 @@ where
         if !self.assemble(d, c, lambda) {
             // Restore the previous evaluation (the states are unchanged).
             self.accept_trial();
-            return finish(self, rep, StopReason::NonFinite, self.objective(lambda), 0.0);
+            let f = self.objective(lambda);
+            return finish(self, rep, StopReason::NonFinite, f, 0.0);
         }
         let mut f = self.objective(lambda);
         // Initial damping relative to the Hessian's scale (Madsen-Nielsen).

@@ -5,44 +5,34 @@
 //!
 //! This is the algorithm of Tassa, Mansard & Todorov (ICRA 2014, "Control-limited
 //! differential dynamic programming"): Newton steps on the free subspace, a projected
-//! Armijo line search, and the clamped set re-identified at every iteration. With
-//! compile-time sizes everything lives on the stack; with run-time sizes its few control-sized
-//! vectors are allocated per call.
+//! Armijo line search, and the clamped set re-identified at every iteration. [`BoxQp`] is the
+//! solver's workspace, sized once: a solve allocates nothing, whether the size is fixed at
+//! compile time or given at run time.
 
-use crate::model::{MatrixOf, VectorOf, zeros};
+use super::kernels::{cholesky_in_place, cholesky_solve_mut};
+use crate::model::{MatrixOf, VectorOf, zeros, zeros_mat};
 use nalgebra::allocator::Allocator;
-use nalgebra::{Cholesky, DefaultAllocator, Dim, OVector};
+use nalgebra::{DefaultAllocator, Dim, OVector};
 
-/// Result of [`solve`].
+/// The workspace of the box QP for `N` unknowns, and after [`BoxQp::solve`] its solution.
 #[derive(Clone, Debug)]
-pub struct BoxQpSolution<N: Dim>
+pub struct BoxQp<N: Dim>
 where
     DefaultAllocator: Allocator<N> + Allocator<N, N>,
 {
     /// The minimiser.
-    pub k: VectorOf<N>,
+    k: VectorOf<N>,
     /// `true` for coordinates that are free (not clamped at a bound) at the solution.
-    pub free: OVector<bool, N>,
+    free: OVector<bool, N>,
+    old_free: OVector<bool, N>,
+    grad: VectorOf<N>,
+    hk: VectorOf<N>,
+    rhs: VectorOf<N>,
+    search: VectorOf<N>,
+    trial: VectorOf<N>,
     /// Cholesky factor of `H` restricted to the free set (clamped rows/columns replaced by the
-    /// identity), used to compute the feedback gains of the free controls.
-    pub chol_free: Cholesky<f64, N>,
-}
-
-/// `H` with the rows and columns of clamped coordinates replaced by those of the identity.
-fn restrict<N: Dim>(h: &MatrixOf<N, N>, free: &OVector<bool, N>) -> MatrixOf<N, N>
-where
-    DefaultAllocator: Allocator<N> + Allocator<N, N>,
-{
-    let mut hf = h.clone();
-    let n = h.nrows();
-    for i in 0..n {
-        for j in 0..n {
-            if !(free[i] && free[j]) {
-                hf[(i, j)] = if i == j { 1.0 } else { 0.0 };
-            }
-        }
-    }
-    hf
+    /// identity).
+    chol: MatrixOf<N, N>,
 }
 
 /// The free set at `k`: coordinates not held at a bound by the gradient.
@@ -61,113 +51,186 @@ fn free_set<N: Dim>(
     }
 }
 
-/// Solve the box QP from the starting guess `k0`. Returns `None` when `H` is not positive
-/// definite on the free subspace (the caller then increases its regularisation).
-pub fn solve<N: Dim>(
-    h: &MatrixOf<N, N>,
-    g: &VectorOf<N>,
-    lower: &VectorOf<N>,
-    upper: &VectorOf<N>,
-    k0: &VectorOf<N>,
-) -> Option<BoxQpSolution<N>>
+impl<N: Dim> BoxQp<N>
 where
     DefaultAllocator: Allocator<N> + Allocator<N, N>,
 {
-    const MAX_ITER: usize = 100;
-    const MIN_GRAD: f64 = 1e-10;
-    const MIN_REL_IMPROVE: f64 = 1e-12;
-    const STEP_DEC: f64 = 0.6;
-    const MIN_STEP: f64 = 1e-22;
-    const ARMIJO: f64 = 0.1;
+    /// A workspace for `n` unknowns.
+    pub fn new(n: N) -> Self {
+        BoxQp {
+            k: zeros(n),
+            free: OVector::<bool, N>::from_element_generic(n, nalgebra::Const::<1>, true),
+            old_free: OVector::<bool, N>::from_element_generic(n, nalgebra::Const::<1>, true),
+            grad: zeros(n),
+            hk: zeros(n),
+            rhs: zeros(n),
+            search: zeros(n),
+            trial: zeros(n),
+            chol: zeros_mat(n, n),
+        }
+    }
 
-    let nd = g.shape_generic().0;
-    let n = g.len();
-    let clamp = |v: &VectorOf<N>| v.zip_zip_map(lower, upper, |x, lo, hi| x.max(lo).min(hi));
-    let value = |k: &VectorOf<N>| k.dot(g) + 0.5 * k.dot(&(h * k));
+    /// The minimiser of the last successful [`BoxQp::solve`].
+    pub fn k(&self) -> &VectorOf<N> {
+        &self.k
+    }
 
-    let mut k = clamp(k0);
-    let mut f = value(&k);
-    let mut free = OVector::<bool, N>::from_element_generic(nd, nalgebra::Const::<1>, true);
-    let mut chol: Option<Cholesky<f64, N>> = None;
-    for iter in 0..MAX_ITER {
-        let grad = g + h * &k;
-        let old_free = free.clone();
-        free_set(&mut free, &k, &grad, lower, upper);
-        if free.iter().all(|f| !f) {
-            // Every coordinate clamped: the identity "factor" is returned and K is zero.
-            chol = Cholesky::new(MatrixOf::<N, N>::identity_generic(nd, nd));
-            break;
-        }
-        if iter == 0 || free != old_free || chol.is_none() {
-            chol = Some(Cholesky::new(restrict(h, &free))?);
-        }
-        let gnorm: f64 = (0..n)
-            .filter(|&i| free[i])
-            .map(|i| grad[i] * grad[i])
-            .sum::<f64>()
-            .sqrt();
-        if gnorm < MIN_GRAD {
-            break;
-        }
-        // Newton step on the free subspace, holding the clamped coordinates.
-        let mut kc = k.clone();
-        for i in 0..n {
-            if free[i] {
-                kc[i] = 0.0;
+    /// Which coordinates are free (not clamped at a bound) at the minimiser.
+    pub fn free(&self) -> &OVector<bool, N> {
+        &self.free
+    }
+
+    /// `b <- H_f^-1 b` with `H_f` the last solve's `H` restricted to its free set (clamped rows
+    /// and columns replaced by the identity): the feedback gains of the free controls.
+    pub fn solve_free_mut<C: Dim>(&self, b: &mut MatrixOf<N, C>)
+    where
+        DefaultAllocator: Allocator<N, C>,
+    {
+        cholesky_solve_mut(&self.chol, b);
+    }
+
+    /// Factor `H` restricted to the free set; `false` when it is not positive definite.
+    fn factor(&mut self, h: &MatrixOf<N, N>) -> bool {
+        let set = &self.free;
+        let m = &mut self.chol;
+        let n = h.nrows();
+        for j in 0..n {
+            for i in 0..n {
+                m[(i, j)] = if set[i] && set[j] {
+                    h[(i, j)]
+                } else if i == j {
+                    1.0
+                } else {
+                    0.0
+                };
             }
         }
-        let mut rhs = g + h * kc;
+        cholesky_in_place(m)
+    }
+
+    /// `1/2 k^T H k + g^T k` at `self.trial` (into `hk`).
+    fn trial_value(&mut self, h: &MatrixOf<N, N>, g: &VectorOf<N>) -> f64 {
+        h.mul_to(&self.trial, &mut self.hk);
+        self.trial.dot(g) + 0.5 * self.trial.dot(&self.hk)
+    }
+
+    /// `self.trial = clamp(k + step search)`.
+    fn set_trial(&mut self, step: f64, lower: &VectorOf<N>, upper: &VectorOf<N>) {
+        for i in 0..self.k.len() {
+            self.trial[i] = (self.k[i] + self.search[i] * step).max(lower[i]).min(upper[i]);
+        }
+    }
+
+    /// `self.grad = g + H k`.
+    fn gradient(&mut self, h: &MatrixOf<N, N>, g: &VectorOf<N>) {
+        h.mul_to(&self.k, &mut self.hk);
+        for i in 0..g.len() {
+            self.grad[i] = g[i] + self.hk[i];
+        }
+    }
+
+    /// Solve the box QP from the starting guess `k0`; the minimiser is then [`BoxQp::k`], its
+    /// free set [`BoxQp::free`]. Returns `false` when `H` is not positive definite on the free
+    /// subspace (the caller then increases its regularisation).
+    pub fn solve(
+        &mut self,
+        h: &MatrixOf<N, N>,
+        g: &VectorOf<N>,
+        lower: &VectorOf<N>,
+        upper: &VectorOf<N>,
+        k0: &VectorOf<N>,
+    ) -> bool {
+        const MAX_ITER: usize = 100;
+        const MIN_GRAD: f64 = 1e-10;
+        const MIN_REL_IMPROVE: f64 = 1e-12;
+        const STEP_DEC: f64 = 0.6;
+        const MIN_STEP: f64 = 1e-22;
+        const ARMIJO: f64 = 0.1;
+
+        let n = g.len();
         for i in 0..n {
-            if !free[i] {
-                rhs[i] = 0.0;
+            self.k[i] = k0[i].max(lower[i]).min(upper[i]);
+        }
+        self.trial.copy_from(&self.k);
+        let mut f = self.trial_value(h, g);
+        self.free.fill(true);
+        let mut factored = false;
+        for iter in 0..MAX_ITER {
+            self.gradient(h, g);
+            self.old_free.copy_from(&self.free);
+            free_set(&mut self.free, &self.k, &self.grad, lower, upper);
+            if self.free.iter().all(|f| !f) {
+                // The restriction to an empty free set is the identity.
+                factored = self.factor(h);
+                break;
             }
-        }
-        let newton = -chol.as_ref()?.solve(&rhs);
-        let mut search = zeros(nd);
-        for i in 0..n {
-            if free[i] {
-                search[i] = newton[i] - k[i];
+            if iter == 0 || self.free != self.old_free || !factored {
+                if !self.factor(h) {
+                    return false;
+                }
+                factored = true;
             }
-        }
-        let sdotg = search.dot(&grad);
-        if sdotg >= 0.0 {
-            break;
-        }
-        let mut step = 1.0;
-        let mut kn = clamp(&(&k + &search * step));
-        let mut fnew = value(&kn);
-        while (fnew - f) / (step * sdotg) < ARMIJO {
-            step *= STEP_DEC;
+            let gnorm: f64 = (0..n)
+                .filter(|&i| self.free[i])
+                .map(|i| self.grad[i] * self.grad[i])
+                .sum::<f64>()
+                .sqrt();
+            if gnorm < MIN_GRAD {
+                break;
+            }
+            // The Newton step on the free subspace, the clamped coordinates held.
+            for i in 0..n {
+                self.trial[i] = if self.free[i] { 0.0 } else { self.k[i] };
+            }
+            h.mul_to(&self.trial, &mut self.hk);
+            for i in 0..n {
+                self.rhs[i] = if self.free[i] { g[i] + self.hk[i] } else { 0.0 };
+            }
+            cholesky_solve_mut(&self.chol, &mut self.rhs);
+            for i in 0..n {
+                self.search[i] = if self.free[i] {
+                    -self.rhs[i] - self.k[i]
+                } else {
+                    0.0
+                };
+            }
+            let sdotg = self.search.dot(&self.grad);
+            if sdotg >= 0.0 {
+                break;
+            }
+            let mut step = 1.0;
+            self.set_trial(step, lower, upper);
+            let mut fnew = self.trial_value(h, g);
+            while (fnew - f) / (step * sdotg) < ARMIJO {
+                step *= STEP_DEC;
+                if step < MIN_STEP {
+                    break;
+                }
+                self.set_trial(step, lower, upper);
+                fnew = self.trial_value(h, g);
+            }
             if step < MIN_STEP {
                 break;
             }
-            kn = clamp(&(&k + &search * step));
-            fnew = value(&kn);
+            let improvement = f - fnew;
+            self.k.copy_from(&self.trial);
+            f = fnew;
+            if improvement.abs() < MIN_REL_IMPROVE * f.abs().max(1e-300) {
+                break;
+            }
         }
-        if step < MIN_STEP {
-            break;
+        if !factored {
+            return false;
         }
-        let improvement = f - fnew;
-        k = kn;
-        f = fnew;
-        if improvement.abs() < MIN_REL_IMPROVE * f.abs().max(1e-300) {
-            break;
+        // The free set at the minimiser; refactor if it moved.
+        self.gradient(h, g);
+        self.old_free.copy_from(&self.free);
+        free_set(&mut self.free, &self.k, &self.grad, lower, upper);
+        if self.free != self.old_free {
+            return self.factor(h);
         }
+        true
     }
-    // Final free set at the solution, with the matching factorisation.
-    let grad = g + h * &k;
-    let mut final_free = free.clone();
-    free_set(&mut final_free, &k, &grad, lower, upper);
-    let chol_free = if final_free == free {
-        chol?
-    } else {
-        Cholesky::new(restrict(h, &final_free))?
-    };
-    Some(BoxQpSolution {
-        k,
-        free: final_free,
-        chol_free,
-    })
 }
 
 #[cfg(test)]
@@ -180,10 +243,11 @@ mod tests {
         let h = Matrix::<2, 2>::new(2.0, 0.5, 0.5, 1.0);
         let g = Vector::<2>::new(1.0, -1.0);
         let big = Vector::<2>::repeat(1e9);
-        let s = solve(&h, &g, &-big, &big, &Vector::zeros()).unwrap();
+        let mut s = BoxQp::new(nalgebra::Const::<2>);
+        assert!(s.solve(&h, &g, &-big, &big, &Vector::zeros()));
         let exact = -h.cholesky().unwrap().solve(&g);
-        assert!((s.k - exact).norm() < 1e-12);
-        assert!(s.free.iter().all(|f| *f));
+        assert!((s.k() - exact).norm() < 1e-12);
+        assert!(s.free().iter().all(|f| *f));
     }
 
     #[test]
@@ -202,17 +266,19 @@ mod tests {
             let g = Vector::<3>::from_fn(|_, _| 3.0 * rnd());
             let lo = Vector::<3>::from_fn(|_, _| -rnd().abs() - 0.05);
             let hi = Vector::<3>::from_fn(|_, _| rnd().abs() + 0.05);
-            let s = solve(&h, &g, &lo, &hi, &Vector::zeros()).unwrap();
-            let grad = g + h * s.k;
+            let mut qp = BoxQp::new(nalgebra::Const::<3>);
+            assert!(qp.solve(&h, &g, &lo, &hi, &Vector::zeros()));
+            let s = qp.k();
+            let grad = g + h * s;
             for i in 0..3 {
-                assert!(s.k[i] >= lo[i] - 1e-12 && s.k[i] <= hi[i] + 1e-12);
-                if s.k[i] > lo[i] + 1e-9 && s.k[i] < hi[i] - 1e-9 {
+                assert!(s[i] >= lo[i] - 1e-12 && s[i] <= hi[i] + 1e-12);
+                if s[i] > lo[i] + 1e-9 && s[i] < hi[i] - 1e-9 {
                     assert!(
                         grad[i].abs() < 1e-7,
                         "interior coordinate with gradient {}",
                         grad[i]
                     );
-                } else if s.k[i] <= lo[i] + 1e-9 {
+                } else if s[i] <= lo[i] + 1e-9 {
                     assert!(grad[i] >= -1e-7);
                 } else {
                     assert!(grad[i] <= 1e-7);

@@ -319,6 +319,53 @@ where
     true
 }
 
+/// `m <- L`, the lower Cholesky factor of the symmetric positive-definite `m` (only its lower
+/// triangle is read; the strict upper triangle is set to zero), in place. The arithmetic is that
+/// of nalgebra's `Cholesky::new(m).l()` (left-looking, an axpy per earlier column), entry for
+/// entry, so that the limit-cycle optimiser and the box QP, written against that factor, keep
+/// their results while allocating nothing. `false` when a pivot is not positive (or NaN), as
+/// `Cholesky::new` returns `None` (then `m` is unspecified).
+pub(crate) fn cholesky_in_place<N: Dim>(m: &mut MatrixOf<N, N>) -> bool
+where
+    DefaultAllocator: Allocator<N, N>,
+{
+    let n = m.nrows();
+    let a = m.as_mut_slice();
+    for j in 0..n {
+        for k in 0..j {
+            let factor = -a[k * n + j];
+            for i in j..n {
+                a[j * n + i] += factor * a[k * n + i];
+            }
+        }
+        let diag = a[j * n + j];
+        if diag.is_nan() || diag <= 0.0 {
+            return false;
+        }
+        let denom = diag.sqrt();
+        a[j * n + j] = denom;
+        for i in j + 1..n {
+            a[j * n + i] /= denom;
+        }
+    }
+    for j in 1..n {
+        for i in 0..j {
+            a[j * n + i] = 0.0;
+        }
+    }
+    true
+}
+
+/// `b <- (L L^T)^-1 b` for the factor `l` of [`cholesky_in_place`]: nalgebra's
+/// `Cholesky::solve_mut`, in place.
+pub(crate) fn cholesky_solve_mut<N: Dim, C: Dim>(l: &MatrixOf<N, N>, b: &mut MatrixOf<N, C>)
+where
+    DefaultAllocator: Allocator<N, N> + Allocator<N, C>,
+{
+    l.solve_lower_triangular_unchecked_mut(b);
+    l.ad_solve_lower_triangular_unchecked_mut(b);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -444,5 +491,34 @@ mod tests {
             let scale: f64 = a.iter().zip(b.iter()).map(|(x, y)| (x * y).abs()).sum();
             assert!((dot(a.as_slice(), b.as_slice()) - plain).abs() <= 1e-14 * scale);
         }
+    }
+
+    /// The in-place factor and solve give nalgebra's `Cholesky` bits, for both kinds of sizes,
+    /// and refuse what it refuses.
+    #[test]
+    fn in_place_cholesky_is_nalgebras_bit_for_bit() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        for n in [1usize, 2, 3, 5, 12] {
+            for _ in 0..20 {
+                let a = DMatrix::<f64>::from_fn(n, n, |_, _| StandardNormal.sample(&mut rng));
+                let spd = &a * a.transpose() + DMatrix::<f64>::identity(n, n) * 0.01;
+                let b = DMatrix::<f64>::from_fn(n, 2, |_, _| StandardNormal.sample(&mut rng));
+                let reference = spd.clone().cholesky().unwrap();
+                let mut l = spd.clone();
+                assert!(cholesky_in_place(&mut l));
+                assert_eq!(l.as_slice(), reference.l().as_slice(), "n = {n}");
+                let mut x = b.clone();
+                cholesky_solve_mut(&l, &mut x);
+                assert_eq!(x.as_slice(), reference.solve(&b).as_slice(), "n = {n}");
+            }
+        }
+        let fixed = Matrix::<3, 3>::new(4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0);
+        let mut l = fixed;
+        assert!(cholesky_in_place(&mut l));
+        assert_eq!(l, fixed.cholesky().unwrap().l());
+        let mut indefinite = Matrix::<2, 2>::new(1.0, 2.0, 2.0, 1.0);
+        assert!(!cholesky_in_place(&mut indefinite));
+        let mut nan = Matrix::<2, 2>::new(f64::NAN, 0.0, 0.0, 1.0);
+        assert!(!cholesky_in_place(&mut nan));
     }
 }

@@ -282,6 +282,7 @@ where
     n: MatrixOf<U, X>,
     gain_t: MatrixOf<X, U>,
     m: MatrixOf<X, X>,
+    boxqp: boxqp::BoxQp<U>,
 }
 
 impl<X: Dim, U: Dim> BackwardScratch<X, U>
@@ -310,6 +311,7 @@ where
             n: zeros_mat(u, x),
             gain_t: zeros_mat(x, u),
             m: zeros_mat(x, x),
+            boxqp: boxqp::BoxQp::new(u),
         }
     }
 }
@@ -469,15 +471,18 @@ where
             kernels::mul_to(gain, &s.neg_inv, &q.qux);
         }
         Some((lower, upper, k0)) => {
-            let sol = boxqp::solve(&s.quu_reg, &q.qu, lower, upper, k0)?;
-            gain.copy_from(&sol.chol_free.solve(&q.qux));
+            if !s.boxqp.solve(&s.quu_reg, &q.qu, lower, upper, k0) {
+                return None;
+            }
+            gain.copy_from(&q.qux);
+            s.boxqp.solve_free_mut(gain);
             gain.neg_mut();
-            for (i, free) in sol.free.iter().enumerate() {
+            for (i, free) in s.boxqp.free().iter().enumerate() {
                 if !free {
                     gain.row_mut(i).fill(0.0);
                 }
             }
-            k.copy_from(&sol.k);
+            k.copy_from(s.boxqp.k());
         }
     }
     // (13b) V_x = Q_x + K^T (Q_uu k + Q_u) + Q_ux^T k
