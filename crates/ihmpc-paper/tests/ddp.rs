@@ -403,3 +403,55 @@ fn shift_is_the_mpc_warm_start() {
     assert_eq!(&ddp.controls()[..4], &before[1..]);
     assert_eq!(ddp.controls()[4][0], 42.0);
 }
+
+/// A cost whose derivatives point the wrong way (its gradient negated): no step along them
+/// lowers the cost, so DDP raises its regularisation past the maximum and stops.
+struct Misleading(Lqr<4, 2>);
+
+impl RunningCost<Const<4>, Const<2>> for Misleading {
+    fn cost(&self, x: &Vector<4>, u: &Vector<2>) -> f64 {
+        self.0.cost(x, u)
+    }
+    fn quadratize(&self, x: &Vector<4>, u: &Vector<2>) -> ihmpc::model::CostQuadratic<Const<4>, Const<2>> {
+        let mut q = self.0.quadratize(x, u);
+        q.lx = -q.lx;
+        q.lu = -q.lu;
+        q
+    }
+}
+
+/// A solve that ends at the regularisation's maximum does not hand that regularisation to the
+/// next call (an MPC planner's next plan): the next solve of a good problem in the same
+/// workspace is the Riccati solution, not a frozen plan.
+#[test]
+fn regularisation_at_its_maximum_is_not_carried_into_the_next_solve() {
+    let sys = Lqr::<4, 2>::random_stable(5);
+    let bad = Misleading(sys.clone());
+    let horizon = 20;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+    let x0 = random_vec::<4>(&mut rng, 1.0);
+    let init: Vec<Vector<2>> = (0..horizon).map(|_| random_vec::<2>(&mut rng, 2.0)).collect();
+    let options = DdpOptions {
+        max_iterations: 200,
+        ..DdpOptions::default()
+    };
+    let mu_max = options.mu_max;
+    let mut ddp = Ddp::<Const<4>, Const<2>>::new(horizon, options).unwrap();
+    let s = ddp
+        .solve(&sys, &bad, &sys, &x0, WarmStart::Controls(&init))
+        .unwrap();
+    assert_eq!(s.stop, StopReason::NoDescent);
+    assert!(ddp.regularization() > mu_max);
+    let s = ddp
+        .solve(&sys, &sys, &sys, &x0, WarmStart::Current)
+        .unwrap();
+    assert!(s.accepted >= 1, "{s:?}");
+    let reference = sys.riccati_controls(&x0, horizon);
+    let err = ddp
+        .controls()
+        .iter()
+        .zip(&reference)
+        .map(|(a, b)| (a - b).amax())
+        .fold(0.0, f64::max);
+    assert!(err < 1e-6, "controls differ from Riccati's by {err:e}: {s:?}");
+}

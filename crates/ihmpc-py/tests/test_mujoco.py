@@ -162,3 +162,48 @@ def test_declarative_cost_errors_name_the_term(mj):
         ihmpc.Model(4, 1, lambda x, u: x, ihmpc.Cost(3, 1, []))
     with pytest.raises(ValueError, match="cost_derivatives"):
         ihmpc.Model(4, 1, lambda x, u: x, ihmpc.Cost(4, 1, []), cost_derivatives=lambda x, u: None)
+
+
+def test_a_short_hopper_v5_episode_under_receding_horizon_ddp_does_not_terminate():
+    """gymnasium's own Hopper-v5 (its hopper.xml as installed, its reward and termination):
+    every action of 60 environment steps from a seeded reset is the first control of a
+    warm-started DDP plan on the library's model of the same file (Euler integration, since
+    `mjd_transitionFD` does not take the environment's RK4), with a declarative cost built
+    from the environment's reward terms. The episode does not terminate and moves forward."""
+    gym = pytest.importorskip("gymnasium")
+    env = gym.make("Hopper-v5")
+    m = mujoco.MjModel.from_xml_path(env.unwrapped.fullpath)
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    terms = [
+        {"kind": "quadratic", "qvel": "rootx", "weight": 2.0, "target": 1.0},
+        {"kind": "quadratic", "qpos": "rootz", "weight": 10.0, "target": 1.3},
+        {"kind": "bounds", "qpos": "rootz", "lower": 0.95, "weight": 1000.0},
+        {"kind": "quadratic", "qpos": "rooty", "weight": 50.0},
+        {"kind": "bounds", "qpos": "rooty", "lower": -0.15, "upper": 0.15, "weight": 1000.0},
+    ] + [
+        t
+        for a in range(m.nu)
+        for t in (
+            {"kind": "quadratic", "ctrl": a, "weight": 0.02},
+            {"kind": "bounds", "ctrl": a, "lower": -1.0, "upper": 1.0, "weight": 1000.0},
+        )
+    ]
+    model = ihmpc.mujoco.model(m, frame_skip=env.unwrapped.frame_skip, cost=ihmpc.mujoco.cost(m, terms), centered=False)
+    assert model.has_jacobians and model.has_declarative_cost
+    env.reset(seed=0)
+    data = env.unwrapped.data
+    horizon = 15
+    controls = np.zeros((horizon, m.nu))
+    x_start = float(data.qpos[0])
+    total = 0.0
+    for k in range(60):
+        x = np.concatenate([data.qpos, data.qvel])
+        plan = ihmpc.ddp(model, x, controls, max_iterations=2)
+        assert np.all(np.isfinite(plan["states"])) and plan["cost"] <= plan["initial_cost"] + 1e-9
+        controls = np.vstack([plan["controls"][1:], plan["controls"][-1:]])
+        _, reward, terminated, truncated, _ = env.step(np.clip(plan["controls"][0], -1.0, 1.0))
+        total += reward
+        assert not terminated, f"terminated at step {k}"
+        assert not truncated
+    assert np.isfinite(total) and total > 60.0
+    assert data.qpos[0] > x_start

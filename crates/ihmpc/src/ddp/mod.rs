@@ -1021,6 +1021,12 @@ where
         F: FnMut(&Iteration),
     {
         let start = Instant::now();
+        // The regularisation carries over between calls (an MPC planner's plans warm-start each
+        // other), except from a call that stopped above its maximum: with that `mu` every step
+        // would be negligible, the solver would report convergence and the plan would freeze.
+        if !(self.mu <= self.options.mu_max) {
+            self.reset_regularization();
+        }
         let j0 = self.initial_rollout(dynamics, cost, terminal, x0, warm)?;
         let mut summary = SolveSummary {
             cost: j0,
