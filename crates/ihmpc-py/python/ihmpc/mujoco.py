@@ -7,7 +7,8 @@ difference is a plain difference. Free and ball joints (quaternions in ``qpos``)
 activations (``na > 0``, a state outside ``qpos, qvel``) are refused with a ``ValueError`` naming
 the joint or the field, until they are supported.
 
-The Jacobians ``(f_x, f_u)`` come from ``mujoco.mjd_transitionFD`` (centred differences) at each
+The Jacobians ``(f_x, f_u)`` come from ``mujoco.mjd_transitionFD`` (centred differences, or
+forward ones with ``centered=False``) at each
 of the ``frame_skip`` physics steps, chained: ``f_x = A_k ... A_1`` and
 ``f_u = sum_j A_k ... A_(j+1) B_j`` (the control is held over the frame skip). For a model
 integrated by RK4, which ``mjd_transitionFD`` does not take (gymnasium's ``Hopper-v5`` is
@@ -48,7 +49,9 @@ def model(
     ``frame_skip`` physics steps with the control held; ``cost(x, u)`` (and optionally
     ``terminal(x)`` and ``cost_derivatives``) as for :class:`ihmpc.Model`, or a declarative
     :class:`ihmpc.Cost` (:func:`cost` writes one with MuJoCo's names). ``eps`` is the
-    perturbation of ``mujoco.mjd_transitionFD``."""
+    perturbation of ``mujoco.mjd_transitionFD``, ``centered`` its choice of centred
+    differences (``False``: forward differences, half the physics steps per Jacobian, the
+    usual choice of an online planner)."""
     import mujoco
 
     if not isinstance(mj_model, mujoco.MjModel):
@@ -57,6 +60,8 @@ def model(
         raise ValueError(f"invalid value for `frame_skip`: must be an integer between 1 and 1000, got {frame_skip!r}")
     if not (isinstance(eps, float) and np.isfinite(eps) and eps > 0):
         raise ValueError(f"invalid value for `eps`: must be a positive finite float, got {eps!r}")
+    if not isinstance(centered, bool):
+        raise ValueError(f"invalid value for `centered`: must be True or False, got {centered!r}")
     for j in range(mj_model.njnt):
         t = int(mj_model.jnt_type[j])
         if t not in _SUPPORTED:
