@@ -442,9 +442,7 @@ fn regularisation_at_its_maximum_is_not_carried_into_the_next_solve() {
         .unwrap();
     assert_eq!(s.stop, StopReason::NoDescent);
     assert!(ddp.regularization() > mu_max);
-    let s = ddp
-        .solve(&sys, &sys, &sys, &x0, WarmStart::Current)
-        .unwrap();
+    let s = ddp.solve(&sys, &sys, &sys, &x0, WarmStart::Current).unwrap();
     assert!(s.accepted >= 1, "{s:?}");
     let reference = sys.riccati_controls(&x0, horizon);
     let err = ddp
