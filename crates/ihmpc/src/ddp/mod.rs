@@ -1024,7 +1024,7 @@ where
         // The regularisation carries over between calls (an MPC planner's plans warm-start each
         // other), except from a call that stopped above its maximum: with that `mu` every step
         // would be negligible, the solver would report convergence and the plan would freeze.
-        if !(self.mu <= self.options.mu_max) {
+        if self.mu > self.options.mu_max {
             self.reset_regularization();
         }
         let j0 = self.initial_rollout(dynamics, cost, terminal, x0, warm)?;
