@@ -148,53 +148,13 @@ def euler_mjmodel():
     return m
 
 
-class EulerHopper:
-    """x = (qpos, qvel) -> next x after one env step (SUBSTEPS Euler mj_steps), and its
-    Jacobians: 'first' takes one forward-difference mjd_transitionFD (A, B) at the first
-    substep and uses fx = A^4, fu = (A^3 + A^2 + A + I) B (4x cheaper, as good in closed
-    loop); 'full' chains the Jacobians of all substeps (value fit, shooting)."""
+class EulerHopper(ihmpc.mujoco.Stepper):
+    """x = (qpos, qvel) -> next x after one env step (SUBSTEPS Euler mj_steps) and its
+    Jacobians (forward differences), for the shooting closure; the planner's and the value
+    fit's models are ``ihmpc.mujoco.model`` on the same file (``make_model``)."""
 
     def __init__(self):
-        self.m = euler_mjmodel()
-        self.d = mujoco.MjData(self.m)
-        self.A = np.zeros((12, 12))
-        self.B = np.zeros((12, 3))
-
-    def _load(self, x, u):
-        d = self.d
-        d.time = 0.0
-        d.qpos[:] = x[:6]
-        d.qvel[:] = x[6:]
-        d.ctrl[:] = u
-        d.qacc_warmstart[:] = 0.0   # a step depends on (x, u) alone
-
-    def _x(self):
-        return np.concatenate([self.d.qpos, self.d.qvel])
-
-    def step(self, x, u):
-        self._load(x, u)
-        for _ in range(SUBSTEPS):
-            mujoco.mj_step(self.m, self.d)
-        return self._x()
-
-    def jac_first(self, x, u):
-        self._load(x, u)
-        mujoco.mjd_transitionFD(self.m, self.d, 1e-6, False, self.A, self.B, None, None)
-        fx, fu = self.A.copy(), self.B.copy()
-        for _ in range(SUBSTEPS - 1):
-            fu = self.A @ fu + self.B
-            fx = self.A @ fx
-        return fx, fu
-
-    def step_jac_full(self, x, u):
-        self._load(x, u)
-        fx, fu = np.eye(12), np.zeros((12, 3))
-        for _ in range(SUBSTEPS):
-            mujoco.mjd_transitionFD(self.m, self.d, 1e-6, False, self.A, self.B, None, None)
-            fx = self.A @ fx
-            fu = self.A @ fu + self.B
-            mujoco.mj_step(self.m, self.d)
-        return self._x(), fx, fu
+        super().__init__(euler_mjmodel(), SUBSTEPS, centered=False)
 
     def rollout(self, x0, controls):
         xs = [x0]
@@ -204,9 +164,12 @@ class EulerHopper:
 
 
 def make_model(terms, jac):
-    h = EulerHopper()
-    jf = h.jac_first if jac == "first" else (lambda x, u: h.step_jac_full(x, u)[1:])
-    return ihmpc.Model(12, 3, h.step, ihmpc.mujoco.cost(h.m, terms), jacobians=jf)
+    """The planner's model: ``jac="first"`` takes one mjd_transitionFD at the first substep
+    held over the env step (4x cheaper, as good in closed loop); ``"full"`` chains all four
+    (value fit)."""
+    m = euler_mjmodel()
+    return ihmpc.mujoco.model(m, SUBSTEPS, cost=ihmpc.mujoco.cost(m, terms), centered=False,
+                              jacobians="first" if jac == "first" else "chained")
 
 
 def as_cycle(model, states, controls, shift):
@@ -311,7 +274,7 @@ def close_stride(h, x_start, controls):
             break
         fx, fu, x = [], [], x0
         for u in U:
-            x, a, b = h.step_jac_full(x, u)
+            x, a, b = h.step_and_jacobians(x, u)
             fx.append(a)
             fu.append(b)
         P, JU = np.eye(12), np.zeros((12, n, 3))   # d x_N / d u_k = fx[N-1]..fx[k+1] fu[k]

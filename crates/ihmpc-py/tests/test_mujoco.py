@@ -207,3 +207,28 @@ def test_a_short_hopper_v5_episode_under_receding_horizon_ddp_does_not_terminate
         assert not truncated
     assert np.isfinite(total) and total > 60.0
     assert data.qpos[0] > x_start
+
+
+def test_stepper_and_the_first_step_jacobians(mj):
+    """`ihmpc.mujoco.Stepper` is the model's step; with one physics step per step the
+    first-step Jacobians are the chained ones, and with four they are `A^4` and
+    `(A^3 + A^2 + A + I) B` of the first step's `(A, B)`."""
+    x, u = np.array([0.1, 2.5, -0.3, 0.4]), np.array([0.7])
+    one = ihmpc.mujoco.Stepper(mj, 1, centered=False)
+    np.testing.assert_array_equal(one.jacobians_first(x, u)[0], one.jacobians(x, u)[0])
+    np.testing.assert_array_equal(one.jacobians_first(x, u)[1], one.jacobians(x, u)[1])
+    four = ihmpc.mujoco.Stepper(mj, 4, centered=False)
+    a, b = one.jacobians(x, u)
+    fx, fu = four.jacobians_first(x, u)
+    np.testing.assert_allclose(fx, np.linalg.matrix_power(a, 4), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fu, (a @ a @ a + a @ a + a + np.eye(4)) @ b, rtol=0, atol=1e-12)
+    model = ihmpc.mujoco.model(mj, frame_skip=4, cost=cost, centered=False, jacobians="first")
+    assert model.has_jacobians
+    np.testing.assert_array_equal(four.step(x, u), four.step_and_jacobians(x, u)[0])
+    with pytest.raises(ValueError, match=r"^invalid value for `jacobians`"):
+        ihmpc.mujoco.model(mj, frame_skip=4, cost=cost, jacobians="last")
+    with pytest.raises(ValueError, match=r"^invalid value for `centered`"):
+        ihmpc.mujoco.Stepper(mj, 4, centered=1)
+    rk4 = mujoco.MjModel.from_xml_string(CART_POLE.replace('timestep="0.005"', 'timestep="0.005" integrator="RK4"'))
+    with pytest.raises(ValueError, match="RK4"):
+        ihmpc.mujoco.Stepper(rk4, 2).jacobians(x, u)

@@ -35,6 +35,118 @@ _SUPPORTED = {2: "slide", 3: "hinge"}
 _NAMES = {0: "free", 1: "ball", 2: "slide", 3: "hinge"}
 
 
+class Stepper:
+    """One step of a ``mujoco.MjModel`` as the library's models take it, on a ``MjData`` of its
+    own: ``step(x, u)`` is ``frame_skip`` calls of ``mujoco.mj_step`` with the control held,
+    from ``x = (qpos, qvel)``; the Jacobians come from ``mujoco.mjd_transitionFD`` (``eps``,
+    centred or forward differences). :func:`model` is built on it; it is public for code that
+    needs the step and its Jacobians directly (a shooting method, a rollout).
+
+    Every step sets the whole state (``qpos``, ``qvel``, ``ctrl``, ``time`` and the solver's warm
+    start ``qacc_warmstart`` to zero), so a step depends on ``(x, u)`` alone. Models with free or
+    ball joints, actuator activations or no actuators are refused (module docs)."""
+
+    def __init__(self, mj_model, frame_skip: int = 1, *, eps: float = 1e-6, centered: bool = True):
+        import mujoco
+
+        if not isinstance(mj_model, mujoco.MjModel):
+            raise ValueError(
+                f"invalid value for `mj_model`: must be a mujoco.MjModel, got {type(mj_model).__name__}"
+            )
+        if isinstance(frame_skip, bool) or not isinstance(frame_skip, int) or not 1 <= frame_skip <= 1000:
+            raise ValueError(
+                f"invalid value for `frame_skip`: must be an integer between 1 and 1000, got {frame_skip!r}"
+            )
+        if not (isinstance(eps, float) and np.isfinite(eps) and eps > 0):
+            raise ValueError(f"invalid value for `eps`: must be a positive finite float, got {eps!r}")
+        if not isinstance(centered, bool):
+            raise ValueError(f"invalid value for `centered`: must be True or False, got {centered!r}")
+        for j in range(mj_model.njnt):
+            t = int(mj_model.jnt_type[j])
+            if t not in _SUPPORTED:
+                name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"#{j}"
+                raise ValueError(
+                    f"invalid value for `mj_model`: joint {name!r} is a {_NAMES.get(t, t)} joint; "
+                    "only hinge and slide joints are supported (state = (qpos, qvel))"
+                )
+        if mj_model.na > 0:
+            raise ValueError(
+                f"invalid value for `mj_model`: {mj_model.na} actuator activations (na > 0) are not supported"
+            )
+        if mj_model.nu == 0:
+            raise ValueError("invalid value for `mj_model`: the model has no actuators (nu = 0)")
+        self._mujoco = mujoco
+        self.mj_model = mj_model
+        self.frame_skip = frame_skip
+        self.eps = eps
+        self.centered = centered
+        self.data = mujoco.MjData(mj_model)
+        self.nq, self.nv, self.nu = mj_model.nq, mj_model.nv, mj_model.nu
+        self.nx = self.nq + self.nv
+        self._a = np.zeros((2 * self.nv, 2 * self.nv))
+        self._b = np.zeros((2 * self.nv, self.nu))
+        #: ``mjd_transitionFD`` does not take the RK4 integrator (gymnasium's MuJoCo models use it).
+        self.rk4 = int(mj_model.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
+
+    def _load(self, x, u):
+        d = self.data
+        d.time = 0.0
+        d.qpos[:] = x[: self.nq]
+        d.qvel[:] = x[self.nq :]
+        d.ctrl[:] = u
+        d.qacc_warmstart[:] = 0.0
+
+    def _state(self):
+        return np.concatenate([self.data.qpos, self.data.qvel])
+
+    def _transition(self):
+        if self.rk4:
+            raise ValueError(
+                "invalid value for `mj_model`: mujoco.mjd_transitionFD does not take the RK4 integrator"
+            )
+        self._mujoco.mjd_transitionFD(self.mj_model, self.data, self.eps, self.centered, self._a, self._b, None, None)
+
+    def step(self, x, u) -> np.ndarray:
+        """The state after ``frame_skip`` physics steps from ``x`` with ``u`` held."""
+        self._load(x, u)
+        for _ in range(self.frame_skip):
+            self._mujoco.mj_step(self.mj_model, self.data)
+        return self._state()
+
+    def step_and_jacobians(self, x, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(x', f_x, f_u)``: the step and its Jacobians, ``mjd_transitionFD`` at each of the
+        ``frame_skip`` physics steps chained, ``f_x = A_k ... A_1`` and ``f_u = sum_j A_k ...
+        A_(j+1) B_j``."""
+        self._load(x, u)
+        fx = np.eye(self.nx)
+        fu = np.zeros((self.nx, self.nu))
+        a, b = self._a, self._b
+        for _ in range(self.frame_skip):
+            self._transition()
+            fx = a @ fx
+            fu = a @ fu + b
+            self._mujoco.mj_step(self.mj_model, self.data)
+        return self._state(), fx, fu
+
+    def jacobians(self, x, u) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_x, f_u)`` of :meth:`step_and_jacobians`."""
+        return self.step_and_jacobians(x, u)[1:]
+
+    def jacobians_first(self, x, u) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_x, f_u)`` from one ``mjd_transitionFD`` ``(A, B)`` at the first physics step,
+        taken as the derivative of every step of the frame skip: ``f_x = A^k`` and ``f_u =
+        (A^(k-1) + ... + A + I) B``. ``frame_skip`` times cheaper than the chained Jacobians,
+        exact only while ``(A, B)`` does not change over the frame skip (no contact event)."""
+        self._load(x, u)
+        self._transition()
+        a, b = self._a, self._b
+        fx, fu = a.copy(), b.copy()
+        for _ in range(self.frame_skip - 1):
+            fu = a @ fu + b
+            fx = a @ fx
+        return fx, fu
+
+
 def model(
     mj_model,
     frame_skip: int = 1,
@@ -44,78 +156,23 @@ def model(
     cost_derivatives=None,
     eps: float = 1e-6,
     centered: bool = True,
+    jacobians: str = "chained",
 ) -> Model:
     """A :class:`ihmpc.Model` of the ``mujoco.MjModel`` ``mj_model``: one step is
-    ``frame_skip`` physics steps with the control held; ``cost(x, u)`` (and optionally
-    ``terminal(x)`` and ``cost_derivatives``) as for :class:`ihmpc.Model`, or a declarative
-    :class:`ihmpc.Cost` (:func:`cost` writes one with MuJoCo's names). ``eps`` is the
-    perturbation of ``mujoco.mjd_transitionFD``, ``centered`` its choice of centred
+    ``frame_skip`` physics steps with the control held (:class:`Stepper`); ``cost(x, u)`` (and
+    optionally ``terminal(x)`` and ``cost_derivatives``) as for :class:`ihmpc.Model`, or a
+    declarative :class:`ihmpc.Cost` (:func:`cost` writes one with MuJoCo's names). ``eps`` is
+    the perturbation of ``mujoco.mjd_transitionFD``, ``centered`` its choice of centred
     differences (``False``: forward differences, half the physics steps per Jacobian, the
-    usual choice of an online planner)."""
-    import mujoco
-
-    if not isinstance(mj_model, mujoco.MjModel):
-        raise ValueError(f"invalid value for `mj_model`: must be a mujoco.MjModel, got {type(mj_model).__name__}")
-    if isinstance(frame_skip, bool) or not isinstance(frame_skip, int) or not 1 <= frame_skip <= 1000:
-        raise ValueError(f"invalid value for `frame_skip`: must be an integer between 1 and 1000, got {frame_skip!r}")
-    if not (isinstance(eps, float) and np.isfinite(eps) and eps > 0):
-        raise ValueError(f"invalid value for `eps`: must be a positive finite float, got {eps!r}")
-    if not isinstance(centered, bool):
-        raise ValueError(f"invalid value for `centered`: must be True or False, got {centered!r}")
-    for j in range(mj_model.njnt):
-        t = int(mj_model.jnt_type[j])
-        if t not in _SUPPORTED:
-            name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"#{j}"
-            raise ValueError(
-                f"invalid value for `mj_model`: joint {name!r} is a {_NAMES.get(t, t)} joint; "
-                "only hinge and slide joints are supported (state = (qpos, qvel))"
-            )
-    if mj_model.na > 0:
-        raise ValueError(
-            f"invalid value for `mj_model`: {mj_model.na} actuator activations (na > 0) are not supported"
-        )
-    if mj_model.nu == 0:
-        raise ValueError("invalid value for `mj_model`: the model has no actuators (nu = 0)")
-    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
-    data = mujoco.MjData(mj_model)
-    nx = nq + nv
-
-    def load(x, u):
-        data.time = 0.0
-        data.qpos[:] = x[:nq]
-        data.qvel[:] = x[nq:]
-        data.ctrl[:] = u
-        data.qacc_warmstart[:] = 0.0
-
-    def state():
-        return np.concatenate([data.qpos, data.qvel])
-
-    def step(x, u):
-        load(x, u)
-        for _ in range(frame_skip):
-            mujoco.mj_step(mj_model, data)
-        return state()
-
-    a = np.zeros((2 * nv, 2 * nv))
-    b = np.zeros((2 * nv, nu))
-
-    def jacobians(x, u):
-        load(x, u)
-        fx = np.eye(nx)
-        fu = np.zeros((nx, nu))
-        for _ in range(frame_skip):
-            mujoco.mjd_transitionFD(mj_model, data, eps, centered, a, b, None, None)
-            fx = a @ fx
-            fu = a @ fu + b
-            mujoco.mj_step(mj_model, data)
-        return fx, fu
-
-    # mjd_transitionFD does not take the RK4 integrator (gymnasium's MuJoCo models use it):
-    # the library's central differences of the step then give the Jacobians.
-    rk4 = int(mj_model.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
-    return Model(
-        nx, nu, step, cost, terminal, jacobians=None if rk4 else jacobians, cost_derivatives=cost_derivatives
-    )
+    usual choice of an online planner). ``jacobians``: ``"chained"`` (every physics step's,
+    :meth:`Stepper.jacobians`) or ``"first"`` (the first step's held over the frame skip,
+    :meth:`Stepper.jacobians_first`). For a model integrated by RK4 the Jacobians are the
+    library's central differences of the whole step."""
+    if jacobians not in ("chained", "first"):
+        raise ValueError(f'invalid value for `jacobians`: must be "chained" or "first", got {jacobians!r}')
+    s = Stepper(mj_model, frame_skip, eps=eps, centered=centered)
+    jac = None if s.rk4 else (s.jacobians if jacobians == "chained" else s.jacobians_first)
+    return Model(s.nx, s.nu, s.step, cost, terminal, jacobians=jac, cost_derivatives=cost_derivatives)
 
 
 _FIELDS = ("qpos", "qvel", "ctrl")
