@@ -198,11 +198,11 @@ where
         let m = self.m;
         let nb = self.nb;
         let n = self.n.value();
-        // `x + mu I`, entry by entry as `x + identity * mu`.
-        let plus_mu = |out: &mut MatrixOf<N, N>, x: &MatrixOf<N, N>| {
+        // `m += mu I`, entry by entry as `m + identity * mu` (zeros added off the diagonal).
+        let add_mu = |m: &mut MatrixOf<N, N>| {
             for c in 0..n {
                 for r in 0..n {
-                    out[(r, c)] = x[(r, c)] + if r == c { mu } else { 0.0 };
+                    m[(r, c)] += if r == c { mu } else { 0.0 };
                 }
             }
         };
@@ -217,14 +217,10 @@ where
             }
         }
         for k in 0..nb {
-            let g = &mut self.gw[k][k];
-            for c in 0..n {
-                for r in 0..n {
-                    g[(r, c)] += if r == c { mu } else { 0.0 };
-                }
-            }
+            add_mu(&mut self.gw[k][k]);
         }
-        plus_mu(&mut self.dj, &self.d[0]);
+        self.dj.copy_from(&self.d[0]);
+        add_mu(&mut self.dj);
         for j in 0..m {
             if !cholesky_in_place(&mut self.dj) {
                 return false;
@@ -238,15 +234,12 @@ where
                 if !Self::right_solve_lower_tr(l, &mut self.ls[j], &mut self.t) {
                     return false;
                 }
+                // The next pivot block: D(j+1) + mu I - LS(j) LS(j)^T.
                 self.ls[j].transpose_to(&mut self.t);
                 self.ls[j].mul_to(&self.t, &mut self.prod);
-                plus_mu(&mut self.dj, &self.d[j + 1]);
+                self.dj.copy_from(&self.d[j + 1]);
+                add_mu(&mut self.dj);
                 self.dj -= &self.prod;
-            } else {
-                self.dj.fill(0.0);
-                for i in 0..n {
-                    self.dj[(i, i)] = mu;
-                }
             }
             for k in 0..nb {
                 if !Self::right_solve_lower_tr(l, &mut self.w[k][j], &mut self.t) {

@@ -2,7 +2,7 @@
 //! control `u = argmin_u |W (x' - f(x, u))|^2`, optionally within box limits, by a
 //! projected Levenberg-Marquardt iteration on `f_u`.
 
-use crate::ddp::kernels::{cholesky_in_place, cholesky_solve_mut};
+use crate::ddp::kernels::{cholesky_in_place, cholesky_solve_mut, component_mul_into, restrict_to_free};
 use crate::model::{
     Alloc, Allocator, Contraction, DefaultAllocator, Dim, DimName, Dynamics, Linearization, MatrixOf,
     VectorOf, zeros, zeros_mat,
@@ -118,24 +118,14 @@ fn set_free<U: Dim>(
 /// Replace the rows and columns of fixed components by the identity (and the right-hand
 /// side by zero), so the reduced Newton system can be solved at full size.
 #[inline]
-pub(crate) fn restrict<U: Dim, C: Dim>(
-    h: &mut MatrixOf<U, U>,
-    rhs: &mut MatrixOf<U, C>,
-    free: &OVector<bool, U>,
-) where
+fn restrict<U: Dim, C: Dim>(h: &mut MatrixOf<U, U>, rhs: &mut MatrixOf<U, C>, free: &OVector<bool, U>)
+where
     DefaultAllocator: Allocator<U, U> + Allocator<U, C> + Allocator<U>,
 {
-    let nu = h.nrows();
-    for j in 0..nu {
+    restrict_to_free(h, free);
+    for j in 0..free.len() {
         if !free[j] {
-            for k in 0..nu {
-                h[(j, k)] = 0.0;
-                h[(k, j)] = 0.0;
-            }
-            h[(j, j)] = 1.0;
-            for c in 0..rhs.ncols() {
-                rhs[(j, c)] = 0.0;
-            }
+            rhs.row_mut(j).fill(0.0);
         }
     }
 }
@@ -198,16 +188,6 @@ where
             }
         }
         None => out.copy_from(u),
-    }
-}
-
-/// `out = a * b` entry by entry (`a.component_mul(b)` in place).
-pub(crate) fn component_mul_into<X: Dim>(out: &mut VectorOf<X>, a: &VectorOf<X>, b: &VectorOf<X>)
-where
-    DefaultAllocator: Allocator<X>,
-{
-    for i in 0..a.len() {
-        out[i] = a[i] * b[i];
     }
 }
 
@@ -434,7 +414,7 @@ pub fn control_derivatives_into<X: Dim, U: Dim>(
         restrict(&mut s.hm, du_a, &id.free);
         for j in 0..nu {
             if !id.free[j] {
-                du_b.row_mut(j).fill(0.0);
+                du_b.row_mut(j).fill(0.0); // the rows `restrict` zeroes in du_a
             }
         }
         if !cholesky_in_place(&mut s.hm) {

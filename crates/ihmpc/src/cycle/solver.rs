@@ -4,6 +4,7 @@ use super::blocktri::{CyclicBlockCholesky, Slot};
 use super::invdyn::{self, InverseDynamics};
 use super::ring::successor_into;
 use super::{Closure, ControlDerivative, CycleOptions, LimitCycle, Ring, StageReport, StopReason};
+use crate::ddp::kernels::component_mul_into;
 use crate::error::{Error, Result};
 use crate::model::{
     Alloc, Contraction, CostQuadratic, DefaultAllocator, Dim, Dynamics, Linearization, MatrixOf, RunningCost,
@@ -299,7 +300,7 @@ where
     fn penalty(points: &[Point<X, U>], w2: &VectorOf<X>, tmp: &mut VectorOf<X>, lambda: f64) -> f64 {
         let mut total = -0.0;
         for p in points {
-            invdyn::component_mul_into(tmp, &p.psi, w2);
+            component_mul_into(tmp, &p.psi, w2);
             total += p.cost + lambda * p.psi.dot(tmp);
         }
         total
@@ -346,12 +347,12 @@ where
             let x = &self.states[i];
             let lin = &p.id.lin;
             let ids = &mut t.inverse_dynamics;
+            component_mul_into(&mut t.wpsi, &p.psi, &t.w2);
             match self.opts.control_derivative {
                 ControlDerivative::GaussNewton => {
                     invdyn::control_derivatives_into(&p.id, w, None, &mut t.du_a, &mut t.du_b, ids)
                 }
                 ControlDerivative::Exact => {
-                    invdyn::component_mul_into(&mut t.wpsi, &p.psi, &t.w2);
                     d.contract_hessian_into(x, &p.id.u, &t.wpsi, &mut t.ct);
                     let contraction = Some((&t.ct.uu, &t.ct.ux));
                     invdyn::control_derivatives_into(&p.id, w, contraction, &mut t.du_a, &mut t.du_b, ids)
@@ -367,7 +368,6 @@ where
             t.jb -= &t.m1;
             c.quadratize_into(x, &p.id.u, &mut t.q);
             let q = &t.q;
-            invdyn::component_mul_into(&mut t.wpsi, &p.psi, &t.w2);
             // ga = l_x + du_a^T l_u + 2 lambda ja^T W^2 psi; gb = du_b^T l_u + 2 lambda jb^T W^2 psi.
             t.ga.copy_from(&q.lx);
             t.du_a.tr_mul_to(&q.lu, &mut t.gv);
@@ -477,7 +477,7 @@ where
         self.trial_shift.copy_from(&self.shift);
         if self.free_shift {
             let k = self.system.index(Slot::Border(1));
-            invdyn::component_mul_into(&mut self.scratch.gv, &self.step[k], &self.mask);
+            component_mul_into(&mut self.scratch.gv, &self.step[k], &self.mask);
             self.trial_shift += &self.scratch.gv;
         }
     }

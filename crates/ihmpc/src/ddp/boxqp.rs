@@ -9,7 +9,7 @@
 //! solver's workspace, sized once: a solve allocates nothing, whether the size is fixed at
 //! compile time or given at run time.
 
-use super::kernels::{cholesky_in_place, cholesky_solve_mut};
+use super::kernels::{cholesky_in_place, cholesky_solve_mut, restrict_to_free};
 use crate::model::{MatrixOf, VectorOf, zeros, zeros_mat};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim, OVector};
@@ -91,21 +91,9 @@ where
 
     /// Factor `H` restricted to the free set; `false` when it is not positive definite.
     fn factor(&mut self, h: &MatrixOf<N, N>) -> bool {
-        let set = &self.free;
-        let m = &mut self.chol;
-        let n = h.nrows();
-        for j in 0..n {
-            for i in 0..n {
-                m[(i, j)] = if set[i] && set[j] {
-                    h[(i, j)]
-                } else if i == j {
-                    1.0
-                } else {
-                    0.0
-                };
-            }
-        }
-        cholesky_in_place(m)
+        self.chol.copy_from(h);
+        restrict_to_free(&mut self.chol, &self.free);
+        cholesky_in_place(&mut self.chol)
     }
 
     /// `1/2 k^T H k + g^T k` at `self.trial` (into `hk`).

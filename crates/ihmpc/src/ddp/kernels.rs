@@ -356,6 +356,33 @@ where
     true
 }
 
+/// `h` with the rows and columns of the coordinates that are not `free` replaced by those of
+/// the identity, in place: the reduced Newton system of a box-constrained problem, solved at
+/// full size (the box QP, the inverse dynamics).
+pub(crate) fn restrict_to_free<N: Dim>(h: &mut MatrixOf<N, N>, free: &nalgebra::OVector<bool, N>)
+where
+    DefaultAllocator: Allocator<N, N> + Allocator<N>,
+{
+    let n = h.nrows();
+    for j in 0..n {
+        for i in 0..n {
+            if !(free[i] && free[j]) {
+                h[(i, j)] = if i == j { 1.0 } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// `out = a * b` entry by entry (`a.component_mul(b)` without a new vector).
+pub(crate) fn component_mul_into<N: Dim>(out: &mut VectorOf<N>, a: &VectorOf<N>, b: &VectorOf<N>)
+where
+    DefaultAllocator: Allocator<N>,
+{
+    for i in 0..a.len() {
+        out[i] = a[i] * b[i];
+    }
+}
+
 /// `b <- (L L^T)^-1 b` for the factor `l` of [`cholesky_in_place`]: nalgebra's
 /// `Cholesky::solve_mut`, in place.
 pub(crate) fn cholesky_solve_mut<N: Dim, C: Dim>(l: &MatrixOf<N, N>, b: &mut MatrixOf<N, C>)
