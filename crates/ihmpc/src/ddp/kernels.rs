@@ -22,22 +22,118 @@ use crate::model::{MatrixOf, VectorOf};
 use nalgebra::allocator::Allocator;
 use nalgebra::{DefaultAllocator, Dim};
 
+/// `$body` with `$n` bound to a literal for the sizes 1 to 16 (and to the run-time value above).
+/// After inlining, a runtime-sized kernel's loops then have constant trip counts, as its
+/// compile-time-sized twin's do, and are unrolled the same way; with `Const` dimensions `$n`
+/// is already a constant and only one arm remains. The arithmetic is the same in every arm.
+macro_rules! small {
+    ($n:ident, $body:expr) => {
+        match $n {
+            1 => {
+                let $n = 1;
+                $body
+            }
+            2 => {
+                let $n = 2;
+                $body
+            }
+            3 => {
+                let $n = 3;
+                $body
+            }
+            4 => {
+                let $n = 4;
+                $body
+            }
+            5 => {
+                let $n = 5;
+                $body
+            }
+            6 => {
+                let $n = 6;
+                $body
+            }
+            7 => {
+                let $n = 7;
+                $body
+            }
+            8 => {
+                let $n = 8;
+                $body
+            }
+            9 => {
+                let $n = 9;
+                $body
+            }
+            10 => {
+                let $n = 10;
+                $body
+            }
+            11 => {
+                let $n = 11;
+                $body
+            }
+            12 => {
+                let $n = 12;
+                $body
+            }
+            13 => {
+                let $n = 13;
+                $body
+            }
+            14 => {
+                let $n = 14;
+                $body
+            }
+            15 => {
+                let $n = 15;
+                $body
+            }
+            16 => {
+                let $n = 16;
+                $body
+            }
+            _ => $body,
+        }
+    };
+}
+
 /// `a . b` with two interleaved partial sums (even and odd entries, so that it vectorises).
 #[inline(always)]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len();
     let b = &b[..n];
     let mut acc = [0.0, 0.0];
-    let (pa, pb) = (a.chunks_exact(2), b.chunks_exact(2));
-    let (ta, tb) = (pa.remainder(), pb.remainder());
-    for (x, y) in pa.zip(pb) {
-        acc = [acc[0] + x[0] * y[0], acc[1] + x[1] * y[1]];
+    for i in 0..n / 2 {
+        acc = [acc[0] + a[2 * i] * b[2 * i], acc[1] + a[2 * i + 1] * b[2 * i + 1]];
     }
     let mut s = acc[0] + acc[1];
-    if let (Some(x), Some(y)) = (ta.first(), tb.first()) {
-        s += x * y;
+    if n % 2 == 1 {
+        s += a[n - 1] * b[n - 1];
     }
     s
+}
+
+/// `a += b`, entry by entry.
+#[inline(always)]
+pub fn add_assign<R: Dim, C: Dim>(a: &mut MatrixOf<R, C>, b: &MatrixOf<R, C>)
+where
+    DefaultAllocator: Allocator<R, C>,
+{
+    for (x, &y) in a.as_mut_slice().iter_mut().zip(b.as_slice()) {
+        *x += y;
+    }
+}
+
+/// `a *= s`, entry by entry (`s = -1` negates exactly).
+#[inline(always)]
+pub fn scale<R: Dim, C: Dim>(a: &mut MatrixOf<R, C>, s: f64)
+where
+    DefaultAllocator: Allocator<R, C>,
+{
+    for x in a.as_mut_slice() {
+        *x *= s;
+    }
 }
 
 /// `out = a^T v` for a vector `v`: the dot products of the columns of `a` with `v`.
@@ -47,84 +143,168 @@ where
     DefaultAllocator: Allocator<K, C> + Allocator<K> + Allocator<C>,
 {
     let k = a.nrows();
-    let (a, v) = (a.as_slice(), v.as_slice());
-    for (j, o) in out.as_mut_slice().iter_mut().enumerate() {
-        *o = dot(&a[j * k..(j + 1) * k], v);
-    }
+    let (a, v, o) = (a.as_slice(), v.as_slice(), out.as_mut_slice());
+    small!(k, {
+        // Slices of exactly the lengths the loops read: the bounds checks then fold away.
+        let (a, v) = (&a[..k * o.len()], &v[..k]);
+        for (j, o) in o.iter_mut().enumerate() {
+            *o = dot(&a[j * k..(j + 1) * k], v);
+        }
+    })
 }
 
-/// Rows `i0..i0 + W` of column `j` of `beta c + a b` (`a` has `r` rows, `bj` is column `j` of
-/// `b`), accumulated in a local array so that the sums stay in registers.
+/// Rows `i0..i0 + W` of column `j` of `beta c + a b` (`a` is `r x k`),
+/// accumulated in a local array so that the sums stay in registers.
 #[inline(always)]
 fn mul_rows<const W: usize>(
-    oj: &mut [f64],
-    cj: Option<(f64, &[f64])>,
+    o: &mut [f64],
+    c: Option<(f64, &[f64])>,
     a: &[f64],
-    r: usize,
-    bj: &[f64],
+    (r, k): (usize, usize),
+    b: &[f64],
+    j: usize,
     i0: usize,
 ) {
     let mut acc = [0.0; W];
-    if let Some((beta, cj)) = cj {
-        for (t, &ci) in acc.iter_mut().zip(&cj[i0..i0 + W]) {
-            *t = beta * ci;
+    if let Some((beta, c)) = c {
+        let cj = &c[j * r + i0..j * r + i0 + W];
+        for t in 0..W {
+            acc[t] = beta * cj[t];
         }
     }
-    for (kk, &bkj) in bj.iter().enumerate() {
-        let ak = &a[kk * r + i0..kk * r + i0 + W];
-        for (t, &aik) in acc.iter_mut().zip(ak) {
-            *t += aik * bkj;
+    for (acol, &bkj) in a.chunks_exact(r).zip(&b[j * k..(j + 1) * k]) {
+        let ak = &acol[i0..i0 + W];
+        for t in 0..W {
+            acc[t] += ak[t] * bkj;
         }
     }
-    oj[i0..i0 + W].copy_from_slice(&acc);
+    o[j * r + i0..j * r + i0 + W].copy_from_slice(&acc);
 }
 
-/// `out = beta c + a b`, column by column as sums of scaled columns of `a` (`c` is not read
-/// when `beta` is `None`), rows in blocks of 16, 12, 8, 4, 2 and 1. Every entry is the same sum in the
-/// same order whatever the block, so compile-time and run-time sizes give the same bits.
+/// [`mul_rows`] for the two columns `j` and `j + 1` at once: each column of `a` is loaded
+/// once for both, and the loop's bookkeeping is shared. Each entry is the same sum in the same
+/// order as [`mul_rows`] forms it.
+#[inline(always)]
+fn mul_rows_pair<const W: usize>(
+    o: &mut [f64],
+    c: Option<(f64, &[f64])>,
+    a: &[f64],
+    (r, k): (usize, usize),
+    b: &[f64],
+    j: usize,
+    i0: usize,
+) {
+    let (mut acc0, mut acc1) = ([0.0; W], [0.0; W]);
+    if let Some((beta, c)) = c {
+        let (c0, c1) = (
+            &c[j * r + i0..j * r + i0 + W],
+            &c[(j + 1) * r + i0..(j + 1) * r + i0 + W],
+        );
+        for t in 0..W {
+            acc0[t] = beta * c0[t];
+            acc1[t] = beta * c1[t];
+        }
+    }
+    let (b0, b1) = (&b[j * k..(j + 1) * k], &b[(j + 1) * k..(j + 2) * k]);
+    // Two columns of `a` per trip (the sums keep their order): half the loop's bookkeeping.
+    let (a2, b02, b12) = (a.chunks_exact(2 * r), b0.chunks_exact(2), b1.chunks_exact(2));
+    let (a_last, b0_last, b1_last) = (a2.remainder(), b02.remainder(), b12.remainder());
+    for ((acols, x0), x1) in a2.zip(b02).zip(b12) {
+        let (p, q) = (&acols[i0..i0 + W], &acols[r + i0..r + i0 + W]);
+        for t in 0..W {
+            acc0[t] += p[t] * x0[0];
+            acc0[t] += q[t] * x0[1];
+            acc1[t] += p[t] * x1[0];
+            acc1[t] += q[t] * x1[1];
+        }
+    }
+    if let (Some(&x0), Some(&x1)) = (b0_last.first(), b1_last.first()) {
+        let p = &a_last[i0..i0 + W];
+        for t in 0..W {
+            acc0[t] += p[t] * x0;
+            acc1[t] += p[t] * x1;
+        }
+    }
+    o[j * r + i0..j * r + i0 + W].copy_from_slice(&acc0);
+    o[(j + 1) * r + i0..(j + 1) * r + i0 + W].copy_from_slice(&acc1);
+}
+
+/// `out = beta c + a b` (`c` is not read when `beta_c` is `None`), column by column as sums of
+/// scaled columns of `a`: columns in pairs, rows in blocks of 8, 4, 2 and 1 (a single last
+/// column in blocks of 16, 12, 8, 4, 2 and 1). With `upper`, column `j` is formed only in rows
+/// `0..=j` (`0..=j + 1` for a pair starting at `j`), the rest of `out` is left as it was. Every
+/// entry is the same sum in the same order whatever the block, so compile-time and run-time
+/// sizes give the same bits.
 #[inline(always)]
 fn mul_impl<R: Dim, K: Dim, C: Dim>(
     out: &mut MatrixOf<R, C>,
     beta_c: Option<(f64, &MatrixOf<R, C>)>,
     a: &MatrixOf<R, K>,
     b: &MatrixOf<K, C>,
+    upper: bool,
 ) where
     DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
 {
     let (r, k) = (a.nrows(), a.ncols());
+    let n = b.ncols();
     if r == 0 {
         return;
     }
     let (a, b) = (a.as_slice(), b.as_slice());
     let c = beta_c.map(|(beta, c)| (beta, c.as_slice()));
-    for (j, oj) in out.as_mut_slice().chunks_exact_mut(r).enumerate() {
-        let bj = &b[j * k..(j + 1) * k];
-        let cj = c.map(|(beta, c)| (beta, &c[j * r..(j + 1) * r]));
-        let mut i0 = 0;
-        while i0 + 16 <= r {
-            mul_rows::<16>(oj, cj, a, r, bj, i0);
-            i0 += 16;
+    let o = out.as_mut_slice();
+    small!(r, {
+        let (a, b, o) = (&a[..r * k], &b[..k * n], &mut o[..r * n]);
+        let c = c.map(|(beta, c)| (beta, &c[..r * n]));
+        let mut j = 0;
+        while j + 2 <= n {
+            let rows = if upper { r.min(j + 2) } else { r };
+            let mut i0 = 0;
+            while i0 + 8 <= rows {
+                mul_rows_pair::<8>(o, c, a, (r, k), b, j, i0);
+                i0 += 8;
+            }
+            if i0 + 4 <= rows {
+                mul_rows_pair::<4>(o, c, a, (r, k), b, j, i0);
+                i0 += 4;
+            }
+            if i0 + 2 <= rows {
+                mul_rows_pair::<2>(o, c, a, (r, k), b, j, i0);
+                i0 += 2;
+            }
+            if i0 < rows {
+                mul_rows_pair::<1>(o, c, a, (r, k), b, j, i0);
+            }
+            j += 2;
         }
-        if i0 + 12 <= r {
-            mul_rows::<12>(oj, cj, a, r, bj, i0);
-            i0 += 12;
+        if j < n {
+            let rows = if upper { r.min(j + 1) } else { r };
+            let mut i0 = 0;
+            while i0 + 16 <= rows {
+                mul_rows::<16>(o, c, a, (r, k), b, j, i0);
+                i0 += 16;
+            }
+            if i0 + 12 <= rows {
+                mul_rows::<12>(o, c, a, (r, k), b, j, i0);
+                i0 += 12;
+            }
+            if i0 + 8 <= rows {
+                mul_rows::<8>(o, c, a, (r, k), b, j, i0);
+                i0 += 8;
+            }
+            if i0 + 4 <= rows {
+                mul_rows::<4>(o, c, a, (r, k), b, j, i0);
+                i0 += 4;
+            }
+            if i0 + 2 <= rows {
+                mul_rows::<2>(o, c, a, (r, k), b, j, i0);
+                i0 += 2;
+            }
+            if i0 < rows {
+                mul_rows::<1>(o, c, a, (r, k), b, j, i0);
+            }
         }
-        if i0 + 8 <= r {
-            mul_rows::<8>(oj, cj, a, r, bj, i0);
-            i0 += 8;
-        }
-        if i0 + 4 <= r {
-            mul_rows::<4>(oj, cj, a, r, bj, i0);
-            i0 += 4;
-        }
-        if i0 + 2 <= r {
-            mul_rows::<2>(oj, cj, a, r, bj, i0);
-            i0 += 2;
-        }
-        if i0 < r {
-            mul_rows::<1>(oj, cj, a, r, bj, i0);
-        }
-    }
+    })
 }
 
 /// `out = a b`.
@@ -133,7 +313,18 @@ pub fn mul_to<R: Dim, K: Dim, C: Dim>(out: &mut MatrixOf<R, C>, a: &MatrixOf<R, 
 where
     DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
 {
-    mul_impl(out, None, a, b);
+    mul_impl(out, None, a, b, false);
+}
+
+/// The upper triangle (`i <= j`) of `out = a b`, for a product known to be symmetric; entries
+/// below the diagonal are unspecified (read them through [`sym_add_upper_to`]). The same
+/// entries as [`mul_to`], bit for bit, for about half the work.
+#[inline(always)]
+pub fn mul_upper_to<N: Dim, K: Dim>(out: &mut MatrixOf<N, N>, a: &MatrixOf<N, K>, b: &MatrixOf<K, N>)
+where
+    DefaultAllocator: Allocator<N, K> + Allocator<K, N> + Allocator<N, N>,
+{
+    mul_impl(out, None, a, b, true);
 }
 
 /// `a b` in a new matrix (for compile-time sizes a stack value).
@@ -143,7 +334,7 @@ where
     DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
 {
     let mut out = MatrixOf::<R, C>::zeros_generic(a.shape_generic().0, b.shape_generic().1);
-    mul_impl(&mut out, None, a, b);
+    mul_impl(&mut out, None, a, b, false);
     out
 }
 
@@ -158,7 +349,7 @@ pub fn mul_add_to<R: Dim, K: Dim, C: Dim>(
 ) where
     DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
 {
-    mul_impl(out, Some((beta, c)), a, b);
+    mul_impl(out, Some((beta, c)), a, b, false);
 }
 
 /// `out = c + a^T b`, every entry a dot product of a column of `a` with a column of `b`.
@@ -174,12 +365,16 @@ pub fn tr_mul_add_to<K: Dim, R: Dim, C: Dim>(
     let (k, r) = (a.nrows(), a.ncols());
     let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
     let o = out.as_mut_slice();
-    for j in 0..o.len().checked_div(r).unwrap_or(0) {
-        let bj = &b[j * k..(j + 1) * k];
-        for i in 0..r {
-            o[j * r + i] = c[j * r + i] + dot(&a[i * k..(i + 1) * k], bj);
+    let n = o.len().checked_div(r).unwrap_or(0);
+    small!(k, {
+        let (a, b, c, o) = (&a[..k * r], &b[..k * n], &c[..r * n], &mut o[..r * n]);
+        for j in 0..n {
+            let bj = &b[j * k..(j + 1) * k];
+            for i in 0..r {
+                o[j * r + i] = c[j * r + i] + dot(&a[i * k..(i + 1) * k], bj);
+            }
         }
-    }
+    })
 }
 
 /// `out = (c + c^T) / 2 + a^T b` for a product `a^T b` that is symmetric in exact arithmetic
@@ -197,13 +392,17 @@ pub fn sym_tr_mul_add_to<K: Dim, N: Dim>(
     let (k, n) = (a.nrows(), a.ncols());
     let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
     let o = out.as_mut_slice();
-    for j in 0..n {
-        for i in 0..=j {
-            let v = 0.5 * (c[i * n + j] + c[j * n + i]) + dot(&a[i * k..(i + 1) * k], &b[j * k..(j + 1) * k]);
-            o[j * n + i] = v;
-            o[i * n + j] = v;
+    small!(k, {
+        let (a, b, c, o) = (&a[..k * n], &b[..k * n], &c[..n * n], &mut o[..n * n]);
+        for j in 0..n {
+            for i in 0..=j {
+                let v =
+                    0.5 * (c[i * n + j] + c[j * n + i]) + dot(&a[i * k..(i + 1) * k], &b[j * k..(j + 1) * k]);
+                o[j * n + i] = v;
+                o[i * n + j] = v;
+            }
         }
-    }
+    })
 }
 
 /// `out = (c + c^T) / 2 + p` for a `p` that is symmetric in exact arithmetic: the upper
@@ -216,13 +415,16 @@ where
     let n = c.nrows();
     let (c, p) = (c.as_slice(), p.as_slice());
     let o = out.as_mut_slice();
-    for j in 0..n {
-        for i in 0..=j {
-            let v = 0.5 * (c[i * n + j] + c[j * n + i]) + p[j * n + i];
-            o[j * n + i] = v;
-            o[i * n + j] = v;
+    small!(n, {
+        let (c, p, o) = (&c[..n * n], &p[..n * n], &mut o[..n * n]);
+        for j in 0..n {
+            for i in 0..=j {
+                let v = 0.5 * (c[i * n + j] + c[j * n + i]) + p[j * n + i];
+                o[j * n + i] = v;
+                o[i * n + j] = v;
+            }
         }
-    }
+    })
 }
 
 /// `out = m^T`.
@@ -234,11 +436,16 @@ where
     let (r, c) = (m.nrows(), m.ncols());
     let m = m.as_slice();
     let o = out.as_mut_slice();
-    for j in 0..c {
-        for i in 0..r {
-            o[i * c + j] = m[j * r + i];
-        }
+    if r == 0 {
+        return;
     }
+    small!(r, {
+        for (i, oi) in o.chunks_exact_mut(c.max(1)).take(r).enumerate() {
+            for (oij, mj) in oi.iter_mut().zip(m.chunks_exact(r)) {
+                *oij = mj[i];
+            }
+        }
+    })
 }
 
 /// `out = m + m^T` (exactly symmetric).
@@ -250,13 +457,16 @@ where
     let n = m.nrows();
     let m = m.as_slice();
     let o = out.as_mut_slice();
-    for j in 0..n {
-        for i in 0..=j {
-            let v = m[j * n + i] + m[i * n + j];
-            o[j * n + i] = v;
-            o[i * n + j] = v;
+    small!(n, {
+        let (m, o) = (&m[..n * n], &mut o[..n * n]);
+        for j in 0..n {
+            for i in 0..=j {
+                let v = m[j * n + i] + m[i * n + j];
+                o[j * n + i] = v;
+                o[i * n + j] = v;
+            }
         }
-    }
+    })
 }
 
 /// `out = a^-1` for a symmetric positive-definite `a`, through its Cholesky factor
@@ -273,9 +483,20 @@ where
     DefaultAllocator: Allocator<N, N>,
 {
     let n = a.nrows();
-    let a = a.as_slice();
+    let (o, a, l, w) = (
+        out.as_mut_slice(),
+        a.as_slice(),
+        l.as_mut_slice(),
+        w.as_mut_slice(),
+    );
+    small!(n, spd_inverse_slices(o, a, l, w, n))
+}
+
+/// [`spd_inverse_to`] on the column-major entries of `n x n` matrices.
+#[inline(always)]
+fn spd_inverse_slices(o: &mut [f64], a: &[f64], l: &mut [f64], w: &mut [f64], n: usize) -> bool {
+    let (o, a, l, w) = (&mut o[..n * n], &a[..n * n], &mut l[..n * n], &mut w[..n * n]);
     // L, column-major: l[j * n + i] = L(i, j) for i >= j.
-    let l = l.as_mut_slice();
     l.fill(0.0);
     for j in 0..n {
         let mut d = a[j * n + j];
@@ -296,7 +517,6 @@ where
         }
     }
     // W = L^-1 (lower triangular), column c by forward substitution of L w = e_c.
-    let w = w.as_mut_slice();
     w.fill(0.0);
     for c in 0..n {
         for i in c..n {
@@ -308,7 +528,6 @@ where
         }
     }
     // a^-1 = W^T W: entry (i, j) is the dot product of columns i and j of W.
-    let o = out.as_mut_slice();
     for j in 0..n {
         for i in 0..=j {
             let v = dot(&w[i * n..(i + 1) * n], &w[j * n..(j + 1) * n]);
@@ -481,6 +700,33 @@ mod tests {
         check_sizes::<1, 1, 1>(5);
         check_sizes::<5, 7, 2>(6);
         check_sizes::<2, 9, 6>(7);
+        check_sizes::<17, 18, 19>(8);
+    }
+
+    /// The upper triangle of `mul_upper_to` is `mul_to`'s, bit for bit, for both kinds of
+    /// sizes (and odd and even orders, which end the column pairs differently).
+    fn check_upper<const N: usize, const K: usize>(seed: u64) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let (a, b) = (random::<N, K>(&mut rng), random::<K, N>(&mut rng));
+        let full = mul(&a, &b);
+        let mut up = Matrix::<N, N>::zeros();
+        mul_upper_to(&mut up, &a, &b);
+        let mut dup = DMatrix::zeros(N, N);
+        mul_upper_to(&mut dup, &dynamic(&a), &dynamic(&b));
+        for j in 0..N {
+            for i in 0..=j {
+                assert_eq!(up[(i, j)].to_bits(), full[(i, j)].to_bits(), "({i}, {j})");
+                assert_eq!(dup[(i, j)].to_bits(), full[(i, j)].to_bits(), "({i}, {j})");
+            }
+        }
+    }
+
+    #[test]
+    fn upper_product_is_the_full_products_upper_triangle() {
+        check_upper::<12, 12>(11);
+        check_upper::<7, 3>(12);
+        check_upper::<1, 4>(13);
+        check_upper::<17, 5>(14);
     }
 
     fn inverse<const N: usize>(a: &Matrix<N, N>) -> Option<Matrix<N, N>> {

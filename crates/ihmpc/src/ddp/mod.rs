@@ -361,9 +361,9 @@ pub fn q_coefficients_into<X: Dim, U: Dim>(
 {
     // (11a), (11b)
     kernels::tr_mul_vec_to(&mut q.qx, &lin.fx, vx_next);
-    q.qx += &cost.lx;
+    kernels::add_assign(&mut q.qx, &cost.lx);
     kernels::tr_mul_vec_to(&mut q.qu, &lin.fu, vx_next);
-    q.qu += &cost.lu;
+    kernels::add_assign(&mut q.qu, &cost.lu);
     // V_xx' f_x and V_xx' f_u, shared by (11c-e).
     kernels::mul_to(&mut s.vxx_fx, vxx_next, &lin.fx);
     kernels::mul_to(&mut s.vxx_fu, vxx_next, &lin.fu);
@@ -371,18 +371,18 @@ pub fn q_coefficients_into<X: Dim, U: Dim>(
         None => (&cost.lxx, &cost.luu, &cost.lux),
         Some(t) => {
             s.lxx.copy_from(&cost.lxx);
-            s.lxx += &t.xx;
+            kernels::add_assign(&mut s.lxx, &t.xx);
             s.luu.copy_from(&cost.luu);
-            s.luu += &t.uu;
+            kernels::add_assign(&mut s.luu, &t.uu);
             s.lux.copy_from(&cost.lux);
-            s.lux += &t.ux;
+            kernels::add_assign(&mut s.lux, &t.ux);
             (&s.lxx, &s.luu, &s.lux)
         }
     };
     // (11c) Q_xx = l_xx + f_x^T (V_xx' f_x): the full product vectorises along the rows
     // (a triangle of dot products does not), then only its upper triangle is used.
     kernels::transpose_to(&mut s.fx_t, &lin.fx);
-    kernels::mul_to(&mut s.fxt_vxx_fx, &s.fx_t, &s.vxx_fx);
+    kernels::mul_upper_to(&mut s.fxt_vxx_fx, &s.fx_t, &s.vxx_fx);
     kernels::sym_add_upper_to(&mut q.qxx, lxx, &s.fxt_vxx_fx);
     // (11d) Q_uu = l_uu + f_u^T (V_xx' f_u)
     kernels::sym_tr_mul_add_to(&mut q.quu, luu, &lin.fu, &s.vxx_fu);
@@ -452,10 +452,11 @@ where
 {
     // (Q_uu + mu I + (Q_uu + mu I)^T) / 2
     let nu = q.quu.nrows();
+    let (quu, quu_reg) = (q.quu.as_slice(), s.quu_reg.as_mut_slice());
     for j in 0..nu {
         for i in 0..nu {
             let d = if i == j { mu } else { 0.0 };
-            s.quu_reg[(i, j)] = 0.5 * ((q.quu[(i, j)] + d) + (q.quu[(j, i)] + d));
+            quu_reg[j * nu + i] = 0.5 * ((quu[j * nu + i] + d) + (quu[i * nu + j] + d));
         }
     }
     // (12) k = -Q_uu^-1 Q_u, K = -Q_uu^-1 Q_ux
@@ -466,7 +467,7 @@ where
             if !kernels::spd_inverse_to(&mut s.neg_inv, &s.quu_reg, &mut s.chol, &mut s.chol_inv) {
                 return None;
             }
-            s.neg_inv.neg_mut();
+            kernels::scale(&mut s.neg_inv, -1.0);
             kernels::mul_to(k, &s.neg_inv, &q.qu);
             kernels::mul_to(gain, &s.neg_inv, &q.qux);
         }
@@ -476,7 +477,7 @@ where
             }
             gain.copy_from(&q.qux);
             s.boxqp.solve_free_mut(gain);
-            gain.neg_mut();
+            kernels::scale(gain, -1.0);
             for (i, free) in s.boxqp.free().iter().enumerate() {
                 if !free {
                     gain.row_mut(i).fill(0.0);
@@ -488,15 +489,16 @@ where
     // (13b) V_x = Q_x + K^T (Q_uu k + Q_u) + Q_ux^T k
     kernels::mul_to(&mut s.quu_k, &q.quu, k);
     s.quu_k_qu.copy_from(&s.quu_k);
-    s.quu_k_qu += &q.qu;
+    kernels::add_assign(&mut s.quu_k_qu, &q.qu);
     kernels::tr_mul_vec_to(&mut s.gain_term, gain, &s.quu_k_qu);
     kernels::tr_mul_vec_to(&mut s.k_term, &q.qux, k);
-    for i in 0..vx.len() {
-        vx[i] = q.qx[i] + s.gain_term[i] + s.k_term[i];
+    let (qx, g, kt) = (q.qx.as_slice(), s.gain_term.as_slice(), s.k_term.as_slice());
+    for (i, v) in vx.as_mut_slice().iter_mut().enumerate() {
+        *v = qx[i] + g[i] + kt[i];
     }
     // (13c) V_xx = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K = M + M^T
     s.half_quu.copy_from(&q.quu);
-    s.half_quu *= 0.5;
+    kernels::scale(&mut s.half_quu, 0.5);
     kernels::mul_add_to(&mut s.n, 1.0, &q.qux, &s.half_quu, gain);
     kernels::transpose_to(&mut s.gain_t, gain);
     kernels::mul_add_to(&mut s.m, 0.5, &q.qxx, &s.gain_t, &s.n);
@@ -1225,13 +1227,15 @@ where
             for i in 0..self.horizon {
                 let (done, next) = self.xs_new.split_at_mut(i + 1);
                 let (x_new, x) = (&done[i], &self.xs[i]);
-                for j in 0..nx {
-                    w.dx[j] = x_new[j] - x[j];
+                let (xn, xo) = (&x_new.as_slice()[..nx], &x.as_slice()[..nx]);
+                for (j, d) in w.dx.as_mut_slice()[..nx].iter_mut().enumerate() {
+                    *d = xn[j] - xo[j];
                 }
                 kernels::mul_to(&mut w.kdx, &self.gains[i], &w.dx);
                 let (u_new, u, k) = (&mut self.us_new[i], &self.us[i], &self.k[i]);
-                for j in 0..nu {
-                    u_new[j] = u[j] + k[j] * alpha + w.kdx[j];
+                let (u, k, kdx) = (&u.as_slice()[..nu], &k.as_slice()[..nu], &w.kdx.as_slice()[..nu]);
+                for (j, un) in u_new.as_mut_slice()[..nu].iter_mut().enumerate() {
+                    *un = u[j] + k[j] * alpha + kdx[j];
                 }
                 if let Some(l) = &self.options.limits {
                     l.clamp_mut(u_new);

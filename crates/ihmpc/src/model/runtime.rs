@@ -30,7 +30,10 @@ impl<M, const NX: usize, const NU: usize> RuntimeSized<M, NX, NU> {
 
 /// The first `N` entries of `v` as a stack vector (NaN where `v` is too short).
 fn fixed<const N: usize>(v: &VectorOf<Dyn>) -> Vector<N> {
-    Vector::<N>::from_fn(|i, _| v.get(i).copied().unwrap_or(f64::NAN))
+    match v.as_slice().get(..N) {
+        Some(head) => Vector::<N>::from_column_slice(head),
+        None => Vector::<N>::from_fn(|i, _| v.get(i).copied().unwrap_or(f64::NAN)),
+    }
 }
 
 /// Copy `src` into `dst`, resizing `dst` if it does not have `src`'s shape.
