@@ -3,12 +3,14 @@
 //! The matrices are nalgebra's column-major contiguous storage, read as slices. With the sizes
 //! known at compile time (`Const` dimensions) every loop bound below is a constant after
 //! inlining: LLVM unrolls the loops and keeps the accumulators in vector registers on the
-//! baseline x86-64 target (SSE2); with `Dyn` dimensions the same loops run over the run-time
-//! sizes. Every kernel writes into memory its caller owns, so the backward pass allocates
-//! nothing. Two shapes cover every product of the backward pass:
+//! baseline x86-64 target (SSE2). With `Dyn` dimensions, each kernel binds one of its sizes to
+//! a literal when it is at most 16 (`small!`), so the same loops get constant trip counts there
+//! too; above 16 they run over the run-time sizes. Every kernel writes into memory its caller
+//! owns, so the backward pass allocates nothing. Two shapes cover every product of the
+//! backward pass:
 //!
-//! * `A B`, formed column by column as a sum of scaled columns of `A` (an axpy per entry of
-//!   `B`), which vectorises along the rows;
+//! * `A B`, formed two columns at a time as sums of scaled columns of `A` (an axpy per entry of
+//!   `B`), which vectorises along the rows; for a symmetric product only its upper triangle;
 //! * `A^T B`, whose entries are dot products of two contiguous columns; when the result is
 //!   known to be symmetric only the upper triangle is computed and mirrored.
 //!
