@@ -231,6 +231,33 @@ fn mul_rows_pair<const W: usize>(
     o[(j + 1) * r + i0..(j + 1) * r + i0 + W].copy_from_slice(&acc1);
 }
 
+/// `$kernel::<W>(args.., i0)` over the rows `0..$rows` in register blocks of the widths given,
+/// largest first: the first width as often as it fits, each later one at most once (`i0` never
+/// passes `rows`, so `rows - i0` does not wrap).
+macro_rules! row_blocks {
+    ($rows:expr, $kernel:ident, $first:literal $(, $w:literal)*; $args:tt) => {{
+        let rows = $rows;
+        let mut i0 = 0;
+        while rows - i0 >= $first {
+            row_blocks!(@call $kernel, $first, $args, i0);
+            i0 += $first;
+        }
+        row_blocks!(@rest rows, i0, $kernel, $args; $($w),*);
+        let _ = i0;
+    }};
+    (@rest $rows:ident, $i0:ident, $kernel:ident, $args:tt;) => {};
+    (@rest $rows:ident, $i0:ident, $kernel:ident, $args:tt; $w:literal $(, $ws:literal)*) => {
+        if $rows - $i0 >= $w {
+            row_blocks!(@call $kernel, $w, $args, $i0);
+            $i0 += $w;
+        }
+        row_blocks!(@rest $rows, $i0, $kernel, $args; $($ws),*);
+    };
+    (@call $kernel:ident, $w:literal, ($($arg:expr),*), $i0:ident) => {
+        $kernel::<$w>($($arg),*, $i0)
+    };
+}
+
 /// `out = beta c + a b` (`c` is not read when `beta_c` is `None`), column by column as sums of
 /// scaled columns of `a`: columns in pairs, rows in blocks of 8, 4, 2 and 1 (a single last
 /// column in blocks of 16, 12, 8, 4, 2 and 1). With `upper`, column `j` is formed only in rows
@@ -261,50 +288,12 @@ fn mul_impl<R: Dim, K: Dim, C: Dim>(
         let mut j = 0;
         while j + 2 <= n {
             let rows = if upper { r.min(j + 2) } else { r };
-            let mut i0 = 0;
-            while i0 + 8 <= rows {
-                mul_rows_pair::<8>(o, c, a, (r, k), b, j, i0);
-                i0 += 8;
-            }
-            if i0 + 4 <= rows {
-                mul_rows_pair::<4>(o, c, a, (r, k), b, j, i0);
-                i0 += 4;
-            }
-            if i0 + 2 <= rows {
-                mul_rows_pair::<2>(o, c, a, (r, k), b, j, i0);
-                i0 += 2;
-            }
-            if i0 < rows {
-                mul_rows_pair::<1>(o, c, a, (r, k), b, j, i0);
-            }
+            row_blocks!(rows, mul_rows_pair, 8, 4, 2, 1; (o, c, a, (r, k), b, j));
             j += 2;
         }
         if j < n {
             let rows = if upper { r.min(j + 1) } else { r };
-            let mut i0 = 0;
-            while i0 + 16 <= rows {
-                mul_rows::<16>(o, c, a, (r, k), b, j, i0);
-                i0 += 16;
-            }
-            if i0 + 12 <= rows {
-                mul_rows::<12>(o, c, a, (r, k), b, j, i0);
-                i0 += 12;
-            }
-            if i0 + 8 <= rows {
-                mul_rows::<8>(o, c, a, (r, k), b, j, i0);
-                i0 += 8;
-            }
-            if i0 + 4 <= rows {
-                mul_rows::<4>(o, c, a, (r, k), b, j, i0);
-                i0 += 4;
-            }
-            if i0 + 2 <= rows {
-                mul_rows::<2>(o, c, a, (r, k), b, j, i0);
-                i0 += 2;
-            }
-            if i0 < rows {
-                mul_rows::<1>(o, c, a, (r, k), b, j, i0);
-            }
+            row_blocks!(rows, mul_rows, 16, 12, 8, 4, 2, 1; (o, c, a, (r, k), b, j));
         }
     })
 }
