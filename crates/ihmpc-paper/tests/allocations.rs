@@ -113,6 +113,16 @@ fn runtime_sized_ddp_iterations_allocate_nothing() {
                     s.iterations, iterations,
                     "second order {second_order}, limits {limited}"
                 );
+                // A warm start from given controls copies them into the workspace's vectors.
+                let (n_controls, s) = allocations(|| {
+                    ddp.solve(&sys, &sys, &NoTerminalCost, &x0, WarmStart::Controls(&init))
+                        .unwrap()
+                });
+                assert_eq!(s.iterations, iterations);
+                assert_eq!(
+                    n_controls, n,
+                    "second order {second_order}, limits {limited}: a warm start from controls allocates {n_controls} times, from the current plan {n}"
+                );
                 n
             };
             let (few, many) = (count(2), count(6));

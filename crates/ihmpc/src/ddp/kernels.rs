@@ -3,7 +3,10 @@
 //! The matrices are nalgebra's column-major contiguous storage, read as slices. With the sizes
 //! known at compile time (`Const` dimensions) every loop bound below is a constant after
 //! inlining: LLVM unrolls the loops and keeps the accumulators in vector registers on the
-//! baseline x86-64 target (SSE2). With `Dyn` dimensions, each kernel binds one of its sizes to
+//! baseline x86-64 target (SSE2). On a CPU with AVX ([`has_avx`], detected at run time) the
+//! products run a copy of the same code compiled for AVX, four doubles per instruction; AVX
+//! without FMA leaves every sum the same IEEE operations in the same order, so the bits do not
+//! depend on the CPU. With `Dyn` dimensions, each kernel binds one of its sizes to
 //! a literal when it is at most 16 (`small!`), so the same loops get constant trip counts there
 //! too; above 16 they run over the run-time sizes. Every kernel writes into memory its caller
 //! owns, so the backward pass allocates nothing. Two shapes cover every product of the
@@ -98,6 +101,32 @@ macro_rules! small {
             _ => $body,
         }
     };
+}
+
+/// Whether the CPU runs AVX instructions (detected once, then cached by the standard
+/// library). The backward pass then runs a copy of its kernels compiled for AVX: four doubles
+/// per instruction instead of two. It enables AVX alone, not FMA, so every sum is still the
+/// same sequence of IEEE multiplications and additions (the compiler does not fuse or reorder
+/// floating-point operations) and the results keep their bits on every x86-64 CPU.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn has_avx() -> bool {
+    std::arch::is_x86_feature_detected!("avx")
+}
+
+/// `$avx(args)` when the CPU has AVX ([`has_avx`]), else `$body(args)`: `$avx` is `$body`
+/// compiled with AVX enabled, the same arithmetic four doubles per instruction.
+macro_rules! avx_or_not {
+    ($body:ident, $avx:ident, ($($arg:expr),*)) => {{
+        #[cfg(target_arch = "x86_64")]
+        if has_avx() {
+            // SAFETY: `$avx` is `$body` with `#[target_feature(enable = "avx")]`; its only
+            // requirement is a CPU that runs AVX instructions, which `has_avx` has just
+            // confirmed.
+            return unsafe { $avx($($arg),*) };
+        }
+        $body($($arg),*)
+    }};
 }
 
 /// `a . b` with two interleaved partial sums (even and odd entries, so that it vectorises).
@@ -274,6 +303,35 @@ fn mul_impl<R: Dim, K: Dim, C: Dim>(
 ) where
     DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
 {
+    avx_or_not!(mul_body, mul_avx, (out, beta_c, a, b, upper))
+}
+
+/// [`mul_body`] compiled for AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn mul_avx<R: Dim, K: Dim, C: Dim>(
+    out: &mut MatrixOf<R, C>,
+    beta_c: Option<(f64, &MatrixOf<R, C>)>,
+    a: &MatrixOf<R, K>,
+    b: &MatrixOf<K, C>,
+    upper: bool,
+) where
+    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
+{
+    mul_body(out, beta_c, a, b, upper)
+}
+
+/// The arithmetic of [`mul_impl`].
+#[inline(always)]
+fn mul_body<R: Dim, K: Dim, C: Dim>(
+    out: &mut MatrixOf<R, C>,
+    beta_c: Option<(f64, &MatrixOf<R, C>)>,
+    a: &MatrixOf<R, K>,
+    b: &MatrixOf<K, C>,
+    upper: bool,
+) where
+    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
+{
     let (r, k) = (a.nrows(), a.ncols());
     let n = b.ncols();
     if r == 0 {
@@ -353,6 +411,33 @@ pub fn tr_mul_add_to<K: Dim, R: Dim, C: Dim>(
 ) where
     DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>,
 {
+    avx_or_not!(tr_mul_add_to_body, tr_mul_add_to_avx, (out, c, a, b))
+}
+
+/// [`tr_mul_add_to_body`] compiled for AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn tr_mul_add_to_avx<K: Dim, R: Dim, C: Dim>(
+    out: &mut MatrixOf<R, C>,
+    c: &MatrixOf<R, C>,
+    a: &MatrixOf<K, R>,
+    b: &MatrixOf<K, C>,
+) where
+    DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>,
+{
+    tr_mul_add_to_body(out, c, a, b)
+}
+
+/// The arithmetic of [`tr_mul_add_to`].
+#[inline(always)]
+fn tr_mul_add_to_body<K: Dim, R: Dim, C: Dim>(
+    out: &mut MatrixOf<R, C>,
+    c: &MatrixOf<R, C>,
+    a: &MatrixOf<K, R>,
+    b: &MatrixOf<K, C>,
+) where
+    DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>,
+{
     let (k, r) = (a.nrows(), a.ncols());
     let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
     let o = out.as_mut_slice();
@@ -373,6 +458,33 @@ pub fn tr_mul_add_to<K: Dim, R: Dim, C: Dim>(
 /// so `out` is exactly symmetric.
 #[inline(always)]
 pub fn sym_tr_mul_add_to<K: Dim, N: Dim>(
+    out: &mut MatrixOf<N, N>,
+    c: &MatrixOf<N, N>,
+    a: &MatrixOf<K, N>,
+    b: &MatrixOf<K, N>,
+) where
+    DefaultAllocator: Allocator<K, N> + Allocator<N, N>,
+{
+    avx_or_not!(sym_tr_mul_add_to_body, sym_tr_mul_add_to_avx, (out, c, a, b))
+}
+
+/// [`sym_tr_mul_add_to_body`] compiled for AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn sym_tr_mul_add_to_avx<K: Dim, N: Dim>(
+    out: &mut MatrixOf<N, N>,
+    c: &MatrixOf<N, N>,
+    a: &MatrixOf<K, N>,
+    b: &MatrixOf<K, N>,
+) where
+    DefaultAllocator: Allocator<K, N> + Allocator<N, N>,
+{
+    sym_tr_mul_add_to_body(out, c, a, b)
+}
+
+/// The arithmetic of [`sym_tr_mul_add_to`].
+#[inline(always)]
+fn sym_tr_mul_add_to_body<K: Dim, N: Dim>(
     out: &mut MatrixOf<N, N>,
     c: &MatrixOf<N, N>,
     a: &MatrixOf<K, N>,
@@ -710,6 +822,61 @@ mod tests {
                 assert_eq!(dup[(i, j)].to_bits(), full[(i, j)].to_bits(), "({i}, {j})");
             }
         }
+    }
+
+    /// The AVX copies of the kernels give the bits of their baseline (SSE2) bodies: AVX is
+    /// enabled without FMA, so each sum is the same IEEE operations in the same order.
+    #[cfg(target_arch = "x86_64")]
+    fn check_avx<const R: usize, const K: usize, const C: usize>(seed: u64) {
+        if !has_avx() {
+            return;
+        }
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let (a, b, c) = (
+            random::<R, K>(&mut rng),
+            random::<K, C>(&mut rng),
+            random::<R, C>(&mut rng),
+        );
+        let (at, sq) = (random::<K, R>(&mut rng), random::<R, R>(&mut rng));
+        let (ap, bp) = (random::<K, R>(&mut rng), random::<K, R>(&mut rng));
+        let (da, db, dc) = (dynamic(&a), dynamic(&b), dynamic(&c));
+        for upper in [false, true] {
+            let (mut base, mut avx) = (Matrix::<R, C>::zeros(), Matrix::<R, C>::zeros());
+            mul_body(&mut base, Some((0.5, &c)), &a, &b, upper);
+            // SAFETY: the CPU runs AVX (`has_avx` above).
+            unsafe { mul_avx(&mut avx, Some((0.5, &c)), &a, &b, upper) };
+            assert_eq!(base.as_slice(), avx.as_slice());
+            let (mut dbase, mut davx) = (DMatrix::zeros(R, C), DMatrix::zeros(R, C));
+            mul_body(&mut dbase, Some((0.5, &dc)), &da, &db, upper);
+            // SAFETY: as above.
+            unsafe { mul_avx(&mut davx, Some((0.5, &dc)), &da, &db, upper) };
+            assert_eq!(dbase.as_slice(), davx.as_slice());
+        }
+        let (mut base, mut avx) = (Matrix::<R, C>::zeros(), Matrix::<R, C>::zeros());
+        tr_mul_add_to_body(&mut base, &c, &at, &b);
+        // SAFETY: as above.
+        unsafe { tr_mul_add_to_avx(&mut avx, &c, &at, &b) };
+        assert_eq!(base.as_slice(), avx.as_slice());
+        let (mut base, mut avx) = (Matrix::<R, R>::zeros(), Matrix::<R, R>::zeros());
+        sym_tr_mul_add_to_body(&mut base, &sq, &ap, &bp);
+        // SAFETY: as above.
+        unsafe { sym_tr_mul_add_to_avx(&mut avx, &sq, &ap, &bp) };
+        assert_eq!(base.as_slice(), avx.as_slice());
+        let (mut dbase, mut davx) = (DMatrix::zeros(R, R), DMatrix::zeros(R, R));
+        sym_tr_mul_add_to_body(&mut dbase, &dynamic(&sq), &dynamic(&ap), &dynamic(&bp));
+        // SAFETY: as above.
+        unsafe { sym_tr_mul_add_to_avx(&mut davx, &dynamic(&sq), &dynamic(&ap), &dynamic(&bp)) };
+        assert_eq!(dbase.as_slice(), davx.as_slice());
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx_kernels_give_the_bits_of_the_baseline_ones() {
+        check_avx::<12, 12, 12>(21);
+        check_avx::<12, 3, 12>(22);
+        check_avx::<3, 12, 12>(23);
+        check_avx::<5, 7, 2>(24);
+        check_avx::<17, 18, 19>(25);
     }
 
     #[test]

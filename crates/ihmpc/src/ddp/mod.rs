@@ -1127,7 +1127,11 @@ where
                 if !us.iter().all(|u| u.iter().all(|v| v.is_finite())) {
                     return Err(Error::NonFinite("warm start controls".into()));
                 }
-                self.us_new.clone_from_slice(us);
+                // Entry by entry into the workspace's vectors (a slice's `clone_from_slice`
+                // would allocate a new vector per control for run-time sizes).
+                for (new, u) in self.us_new.iter_mut().zip(us) {
+                    new.copy_from(u);
+                }
             }
             WarmStart::Current => {
                 for (new, u) in self.us_new.iter_mut().zip(&self.us) {
