@@ -104,8 +104,8 @@ macro_rules! small {
 }
 
 /// Whether the CPU runs AVX instructions (detected once, then cached by the standard
-/// library). The backward pass then runs a copy of its kernels compiled for AVX: four doubles
-/// per instruction instead of two. It enables AVX alone, not FMA, so every sum is still the
+/// library). The kernels defined with `kernel_with_avx!` then run a copy of themselves
+/// compiled for AVX: four doubles per instruction instead of two. It enables AVX alone, not FMA, so every sum is still the
 /// same sequence of IEEE multiplications and additions (the compiler does not fuse or reorder
 /// floating-point operations) and the results keep their bits on every x86-64 CPU.
 #[cfg(target_arch = "x86_64")]
@@ -114,19 +114,40 @@ pub fn has_avx() -> bool {
     std::arch::is_x86_feature_detected!("avx")
 }
 
-/// `$avx(args)` when the CPU has AVX ([`has_avx`]), else `$body(args)`: `$avx` is `$body`
-/// compiled with AVX enabled, the same arithmetic four doubles per instruction.
-macro_rules! avx_or_not {
-    ($body:ident, $avx:ident, ($($arg:expr),*)) => {{
-        #[cfg(target_arch = "x86_64")]
-        if has_avx() {
-            // SAFETY: `$avx` is `$body` with `#[target_feature(enable = "avx")]`; its only
-            // requirement is a CPU that runs AVX instructions, which `has_avx` has just
-            // confirmed.
-            return unsafe { $avx($($arg),*) };
+/// A kernel written once, in three functions: `$body`, its arithmetic (inlined where it is
+/// called, so compile-time sizes stay constants); `$avx`, the same compiled with AVX enabled,
+/// four doubles per instruction; and `$name`, which calls `$avx` when the CPU has AVX
+/// ([`has_avx`]) and `$body` otherwise. The where clause goes in brackets.
+macro_rules! kernel_with_avx {
+    (
+        $(#[$attr:meta])*
+        $vis:vis fn $name:ident / $avx:ident / $body:ident
+        <$($g:ident),*>($($arg:ident: $ty:ty),* $(,)?)
+        where [$($wc:tt)*]
+        $block:block
+    ) => {
+        $(#[$attr])*
+        #[inline(always)]
+        $vis fn $name<$($g: Dim),*>($($arg: $ty),*) where $($wc)* {
+            #[cfg(target_arch = "x86_64")]
+            if has_avx() {
+                // SAFETY: `$avx` is `$body` with `#[target_feature(enable = "avx")]`; its only
+                // requirement is a CPU that runs AVX instructions, which `has_avx` has just
+                // confirmed.
+                return unsafe { $avx($($arg),*) };
+            }
+            $body($($arg),*)
         }
-        $body($($arg),*)
-    }};
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx")]
+        fn $avx<$($g: Dim),*>($($arg: $ty),*) where $($wc)* {
+            $body($($arg),*)
+        }
+
+        #[inline(always)]
+        fn $body<$($g: Dim),*>($($arg: $ty),*) where $($wc)* $block
+    };
 }
 
 /// `a . b` with two interleaved partial sums (even and odd entries, so that it vectorises).
@@ -287,73 +308,44 @@ macro_rules! row_blocks {
     };
 }
 
-/// `out = beta c + a b` (`c` is not read when `beta_c` is `None`), column by column as sums of
-/// scaled columns of `a`: columns in pairs, rows in blocks of 8, 4, 2 and 1 (a single last
-/// column in blocks of 16, 12, 8, 4, 2 and 1). With `upper`, column `j` is formed only in rows
-/// `0..=j` (`0..=j + 1` for a pair starting at `j`), the rest of `out` is left as it was. Every
-/// entry is the same sum in the same order whatever the block, so compile-time and run-time
-/// sizes give the same bits.
-#[inline(always)]
-fn mul_impl<R: Dim, K: Dim, C: Dim>(
-    out: &mut MatrixOf<R, C>,
-    beta_c: Option<(f64, &MatrixOf<R, C>)>,
-    a: &MatrixOf<R, K>,
-    b: &MatrixOf<K, C>,
-    upper: bool,
-) where
-    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
-{
-    avx_or_not!(mul_body, mul_avx, (out, beta_c, a, b, upper))
-}
-
-/// [`mul_body`] compiled for AVX.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx")]
-fn mul_avx<R: Dim, K: Dim, C: Dim>(
-    out: &mut MatrixOf<R, C>,
-    beta_c: Option<(f64, &MatrixOf<R, C>)>,
-    a: &MatrixOf<R, K>,
-    b: &MatrixOf<K, C>,
-    upper: bool,
-) where
-    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
-{
-    mul_body(out, beta_c, a, b, upper)
-}
-
-/// The arithmetic of [`mul_impl`].
-#[inline(always)]
-fn mul_body<R: Dim, K: Dim, C: Dim>(
-    out: &mut MatrixOf<R, C>,
-    beta_c: Option<(f64, &MatrixOf<R, C>)>,
-    a: &MatrixOf<R, K>,
-    b: &MatrixOf<K, C>,
-    upper: bool,
-) where
-    DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>,
-{
-    let (r, k) = (a.nrows(), a.ncols());
-    let n = b.ncols();
-    if r == 0 {
-        return;
+kernel_with_avx! {
+    /// `out = beta c + a b` (`c` is not read when `beta_c` is `None`), column by column as sums of
+    /// scaled columns of `a`: columns in pairs, rows in blocks of 8, 4, 2 and 1 (a single last
+    /// column in blocks of 16, 12, 8, 4, 2 and 1). With `upper`, column `j` is formed only in rows
+    /// `0..=j` (`0..=j + 1` for a pair starting at `j`), the rest of `out` is left as it was. Every
+    /// entry is the same sum in the same order whatever the block, so compile-time and run-time
+    /// sizes give the same bits.
+    fn mul_impl / mul_avx / mul_body <R, K, C>(
+        out: &mut MatrixOf<R, C>,
+        beta_c: Option<(f64, &MatrixOf<R, C>)>,
+        a: &MatrixOf<R, K>,
+        b: &MatrixOf<K, C>,
+        upper: bool,
+    ) where [DefaultAllocator: Allocator<R, K> + Allocator<K, C> + Allocator<R, C>]
+    {
+        let (r, k) = (a.nrows(), a.ncols());
+        let n = b.ncols();
+        if r == 0 {
+            return;
+        }
+        let (a, b) = (a.as_slice(), b.as_slice());
+        let c = beta_c.map(|(beta, c)| (beta, c.as_slice()));
+        let o = out.as_mut_slice();
+        small!(r, {
+            let (a, b, o) = (&a[..r * k], &b[..k * n], &mut o[..r * n]);
+            let c = c.map(|(beta, c)| (beta, &c[..r * n]));
+            let mut j = 0;
+            while j + 2 <= n {
+                let rows = if upper { r.min(j + 2) } else { r };
+                row_blocks!(rows, mul_rows_pair, 8, 4, 2, 1; (o, c, a, (r, k), b, j));
+                j += 2;
+            }
+            if j < n {
+                let rows = if upper { r.min(j + 1) } else { r };
+                row_blocks!(rows, mul_rows, 16, 12, 8, 4, 2, 1; (o, c, a, (r, k), b, j));
+            }
+        })
     }
-    let (a, b) = (a.as_slice(), b.as_slice());
-    let c = beta_c.map(|(beta, c)| (beta, c.as_slice()));
-    let o = out.as_mut_slice();
-    small!(r, {
-        let (a, b, o) = (&a[..r * k], &b[..k * n], &mut o[..r * n]);
-        let c = c.map(|(beta, c)| (beta, &c[..r * n]));
-        let mut j = 0;
-        while j + 2 <= n {
-            let rows = if upper { r.min(j + 2) } else { r };
-            row_blocks!(rows, mul_rows_pair, 8, 4, 2, 1; (o, c, a, (r, k), b, j));
-            j += 2;
-        }
-        if j < n {
-            let rows = if upper { r.min(j + 1) } else { r };
-            row_blocks!(rows, mul_rows, 16, 12, 8, 4, 2, 1; (o, c, a, (r, k), b, j));
-        }
-    })
 }
 
 /// `out = a b`.
@@ -401,111 +393,57 @@ pub fn mul_add_to<R: Dim, K: Dim, C: Dim>(
     mul_impl(out, Some((beta, c)), a, b, false);
 }
 
-/// `out = c + a^T b`, every entry a dot product of a column of `a` with a column of `b`.
-#[inline(always)]
-pub fn tr_mul_add_to<K: Dim, R: Dim, C: Dim>(
-    out: &mut MatrixOf<R, C>,
-    c: &MatrixOf<R, C>,
-    a: &MatrixOf<K, R>,
-    b: &MatrixOf<K, C>,
-) where
-    DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>,
-{
-    avx_or_not!(tr_mul_add_to_body, tr_mul_add_to_avx, (out, c, a, b))
-}
-
-/// [`tr_mul_add_to_body`] compiled for AVX.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx")]
-fn tr_mul_add_to_avx<K: Dim, R: Dim, C: Dim>(
-    out: &mut MatrixOf<R, C>,
-    c: &MatrixOf<R, C>,
-    a: &MatrixOf<K, R>,
-    b: &MatrixOf<K, C>,
-) where
-    DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>,
-{
-    tr_mul_add_to_body(out, c, a, b)
-}
-
-/// The arithmetic of [`tr_mul_add_to`].
-#[inline(always)]
-fn tr_mul_add_to_body<K: Dim, R: Dim, C: Dim>(
-    out: &mut MatrixOf<R, C>,
-    c: &MatrixOf<R, C>,
-    a: &MatrixOf<K, R>,
-    b: &MatrixOf<K, C>,
-) where
-    DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>,
-{
-    let (k, r) = (a.nrows(), a.ncols());
-    let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
-    let o = out.as_mut_slice();
-    let n = o.len().checked_div(r).unwrap_or(0);
-    small!(k, {
-        let (a, b, c, o) = (&a[..k * r], &b[..k * n], &c[..r * n], &mut o[..r * n]);
-        for j in 0..n {
-            let bj = &b[j * k..(j + 1) * k];
-            for i in 0..r {
-                o[j * r + i] = c[j * r + i] + dot(&a[i * k..(i + 1) * k], bj);
+kernel_with_avx! {
+    /// `out = c + a^T b`, every entry a dot product of a column of `a` with a column of `b`.
+    pub fn tr_mul_add_to / tr_mul_add_to_avx / tr_mul_add_to_body <K, R, C>(
+        out: &mut MatrixOf<R, C>,
+        c: &MatrixOf<R, C>,
+        a: &MatrixOf<K, R>,
+        b: &MatrixOf<K, C>,
+    ) where [DefaultAllocator: Allocator<K, R> + Allocator<K, C> + Allocator<R, C>]
+    {
+        let (k, r) = (a.nrows(), a.ncols());
+        let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
+        let o = out.as_mut_slice();
+        let n = o.len().checked_div(r).unwrap_or(0);
+        small!(k, {
+            let (a, b, c, o) = (&a[..k * r], &b[..k * n], &c[..r * n], &mut o[..r * n]);
+            for j in 0..n {
+                let bj = &b[j * k..(j + 1) * k];
+                for i in 0..r {
+                    o[j * r + i] = c[j * r + i] + dot(&a[i * k..(i + 1) * k], bj);
+                }
             }
-        }
-    })
+        })
+    }
 }
 
-/// `out = (c + c^T) / 2 + a^T b` for a product `a^T b` that is symmetric in exact arithmetic
-/// (`a^T S a` with `b = S a`, `S` symmetric): only the upper triangle is formed and mirrored,
-/// so `out` is exactly symmetric.
-#[inline(always)]
-pub fn sym_tr_mul_add_to<K: Dim, N: Dim>(
-    out: &mut MatrixOf<N, N>,
-    c: &MatrixOf<N, N>,
-    a: &MatrixOf<K, N>,
-    b: &MatrixOf<K, N>,
-) where
-    DefaultAllocator: Allocator<K, N> + Allocator<N, N>,
-{
-    avx_or_not!(sym_tr_mul_add_to_body, sym_tr_mul_add_to_avx, (out, c, a, b))
-}
-
-/// [`sym_tr_mul_add_to_body`] compiled for AVX.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx")]
-fn sym_tr_mul_add_to_avx<K: Dim, N: Dim>(
-    out: &mut MatrixOf<N, N>,
-    c: &MatrixOf<N, N>,
-    a: &MatrixOf<K, N>,
-    b: &MatrixOf<K, N>,
-) where
-    DefaultAllocator: Allocator<K, N> + Allocator<N, N>,
-{
-    sym_tr_mul_add_to_body(out, c, a, b)
-}
-
-/// The arithmetic of [`sym_tr_mul_add_to`].
-#[inline(always)]
-fn sym_tr_mul_add_to_body<K: Dim, N: Dim>(
-    out: &mut MatrixOf<N, N>,
-    c: &MatrixOf<N, N>,
-    a: &MatrixOf<K, N>,
-    b: &MatrixOf<K, N>,
-) where
-    DefaultAllocator: Allocator<K, N> + Allocator<N, N>,
-{
-    let (k, n) = (a.nrows(), a.ncols());
-    let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
-    let o = out.as_mut_slice();
-    small!(k, {
-        let (a, b, c, o) = (&a[..k * n], &b[..k * n], &c[..n * n], &mut o[..n * n]);
-        for j in 0..n {
-            for i in 0..=j {
-                let v =
-                    0.5 * (c[i * n + j] + c[j * n + i]) + dot(&a[i * k..(i + 1) * k], &b[j * k..(j + 1) * k]);
-                o[j * n + i] = v;
-                o[i * n + j] = v;
+kernel_with_avx! {
+    /// `out = (c + c^T) / 2 + a^T b` for a product `a^T b` that is symmetric in exact arithmetic
+    /// (`a^T S a` with `b = S a`, `S` symmetric): only the upper triangle is formed and mirrored,
+    /// so `out` is exactly symmetric.
+    pub fn sym_tr_mul_add_to / sym_tr_mul_add_to_avx / sym_tr_mul_add_to_body <K, N>(
+        out: &mut MatrixOf<N, N>,
+        c: &MatrixOf<N, N>,
+        a: &MatrixOf<K, N>,
+        b: &MatrixOf<K, N>,
+    ) where [DefaultAllocator: Allocator<K, N> + Allocator<N, N>]
+    {
+        let (k, n) = (a.nrows(), a.ncols());
+        let (a, b, c) = (a.as_slice(), b.as_slice(), c.as_slice());
+        let o = out.as_mut_slice();
+        small!(k, {
+            let (a, b, c, o) = (&a[..k * n], &b[..k * n], &c[..n * n], &mut o[..n * n]);
+            for j in 0..n {
+                for i in 0..=j {
+                    let v =
+                        0.5 * (c[i * n + j] + c[j * n + i]) + dot(&a[i * k..(i + 1) * k], &b[j * k..(j + 1) * k]);
+                    o[j * n + i] = v;
+                    o[i * n + j] = v;
+                }
             }
-        }
-    })
+        })
+    }
 }
 
 /// `out = (c + c^T) / 2 + p` for a `p` that is symmetric in exact arithmetic: the upper
