@@ -31,10 +31,10 @@ where
 }
 
 /// One DDP iteration on an LQR problem through `Dyn` sizes is the Riccati solution, and gives
-/// the bits of the fixed-size workspace.
+/// the bits of the fixed-size workspace: for the fixed-size problem seen through
+/// [`RuntimeSized`] and for the problem built with run-time sizes (`LqrOf<Dyn, Dyn>`).
 fn lqr_runtime<const NX: usize, const NU: usize>(seed: u64, horizon: usize, second_order: bool) {
     let sys = Lqr::<NX, NU>::random_stable(seed);
-    let dyn_sys = RuntimeSized::<_, NX, NU>::new(sys.clone());
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed + 1000);
     let x0 = random_vec::<NX>(&mut rng, 1.0);
     let init: Vec<Vector<NU>> = (0..horizon).map(|_| random_vec::<NU>(&mut rng, 5.0)).collect();
@@ -42,40 +42,44 @@ fn lqr_runtime<const NX: usize, const NU: usize>(seed: u64, horizon: usize, seco
     let sf = fixed
         .solve(&sys, &sys, &sys, &x0, WarmStart::Controls(&init))
         .unwrap();
-    let mut runtime = Ddp::with_dims(Dyn(NX), Dyn(NU), horizon, options(second_order, 1)).unwrap();
+    let reference = sys.riccati_controls(&x0, horizon);
+    let check = |runtime: &Ddp<Dyn, Dyn>, cost: f64, what: &str| {
+        let scale = reference.iter().map(|u| u.amax()).fold(1.0, f64::max);
+        let err = runtime
+            .controls()
+            .iter()
+            .zip(&reference)
+            .map(|(a, b)| (a - dynamic(b)).amax())
+            .fold(0.0, f64::max);
+        assert!(
+            err <= 1e-9 * scale,
+            "{what} NX={NX} NU={NU} second_order={second_order}: max control error {err:e}"
+        );
+        assert_eq!(cost.to_bits(), sf.cost.to_bits(), "{what}");
+        for (a, b) in runtime.controls().iter().zip(fixed.controls()) {
+            assert_eq!(a.as_slice(), b.as_slice(), "{what}");
+        }
+        for (a, b) in runtime.gains().iter().zip(fixed.gains()) {
+            assert_eq!(a.as_slice(), b.as_slice(), "{what}");
+        }
+        for (a, b) in runtime.value_hessians().iter().zip(fixed.value_hessians()) {
+            assert_eq!(a.as_slice(), b.as_slice(), "{what}");
+        }
+    };
     let init_dyn: Vec<VectorOf<Dyn>> = init.iter().map(dynamic).collect();
+    let (x0_dyn, warm) = (dynamic(&x0), WarmStart::Controls(&init_dyn));
+    let mut runtime = Ddp::with_dims(Dyn(NX), Dyn(NU), horizon, options(second_order, 1)).unwrap();
+    let wrapped = RuntimeSized::<_, NX, NU>::new(sys.clone());
     let sr = runtime
-        .solve(
-            &dyn_sys,
-            &dyn_sys,
-            &dyn_sys,
-            &dynamic(&x0),
-            WarmStart::Controls(&init_dyn),
-        )
+        .solve(&wrapped, &wrapped, &wrapped, &x0_dyn, warm)
         .unwrap();
     assert_eq!(sr.accepted, 1);
-    let reference = sys.riccati_controls(&x0, horizon);
-    let scale = reference.iter().map(|u| u.amax()).fold(1.0, f64::max);
-    let err = runtime
-        .controls()
-        .iter()
-        .zip(&reference)
-        .map(|(a, b)| (a - dynamic(b)).amax())
-        .fold(0.0, f64::max);
-    assert!(
-        err <= 1e-9 * scale,
-        "NX={NX} NU={NU} second_order={second_order}: max control error {err:e}"
-    );
-    assert_eq!(sr.cost.to_bits(), sf.cost.to_bits());
-    for (a, b) in runtime.controls().iter().zip(fixed.controls()) {
-        assert_eq!(a.as_slice(), b.as_slice());
-    }
-    for (a, b) in runtime.gains().iter().zip(fixed.gains()) {
-        assert_eq!(a.as_slice(), b.as_slice());
-    }
-    for (a, b) in runtime.value_hessians().iter().zip(fixed.value_hessians()) {
-        assert_eq!(a.as_slice(), b.as_slice());
-    }
+    check(&runtime, sr.cost, "RuntimeSized");
+    let native = sys.runtime_sized();
+    let mut runtime = Ddp::with_dims(Dyn(NX), Dyn(NU), horizon, options(second_order, 1)).unwrap();
+    let sn = runtime.solve(&native, &native, &native, &x0_dyn, warm).unwrap();
+    assert_eq!(sn.accepted, 1);
+    check(&runtime, sn.cost, "LqrOf<Dyn, Dyn>");
 }
 
 #[test]

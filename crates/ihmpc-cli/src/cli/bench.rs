@@ -2,12 +2,13 @@
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
+use ihmpc::ddp::kernels::{add_assign, dot};
 use ihmpc::ddp::{Ddp, DdpOptions, WarmStart};
-use ihmpc::model::{Alloc, Const, DefaultAllocator, Dim, Dyn, RuntimeSized, VectorOf};
+use ihmpc::model::{Alloc, Const, DefaultAllocator, Dim, Dyn, MatrixOf, VectorOf};
 use ihmpc::model::{
     Contraction, CostQuadratic, Dynamics, Linearization, Matrix, RunningCost, TerminalCost, Vector,
 };
-use ihmpc_paper::systems::lqr::Lqr;
+use ihmpc_paper::systems::lqr::{Lqr, LqrOf};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use serde_json::json;
@@ -78,16 +79,19 @@ struct LqrArgs {
     problem: Problem,
 }
 
-/// Linear dynamics `x' = A x + B u` with the quadratic costs of an [`Lqr`] plus linear terms:
-/// running cost `lqr + q . x + r . u`, terminal cost `lqr + q . x` (Crocoddyl's
-/// `ActionModelLQR` with `N = 0`, drift free). All matrices are dense.
-struct AffineQuadratic<const NX: usize, const NU: usize> {
-    lqr: Lqr<NX, NU>,
-    q: Vector<NX>,
-    r: Vector<NU>,
+/// Linear dynamics `x' = A x + B u` with the quadratic costs of an [`LqrOf`] plus linear terms:
+/// stage cost `l + q . x + r . u`, terminal cost `l_f + q . x`, of either kind of size.
+#[derive(Clone, Debug)]
+struct AffineQuadratic<X: Dim, U: Dim>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    lqr: LqrOf<X, U>,
+    q: VectorOf<X>,
+    r: VectorOf<U>,
 }
 
-impl<const NX: usize, const NU: usize> AffineQuadratic<NX, NU> {
+impl<const NX: usize, const NU: usize> AffineQuadratic<Const<NX>, Const<NU>> {
     /// `ActionModelLQR(NX, NU)`: `A = I`, `B = [I; 0]`, `Q = R = Qf = I`, `q = r = 1`.
     fn crocoddyl() -> Self {
         AffineQuadratic {
@@ -102,24 +106,48 @@ impl<const NX: usize, const NU: usize> AffineQuadratic<NX, NU> {
             r: Vector::repeat(1.0),
         }
     }
+
+    /// The same problem with run-time sizes.
+    fn runtime_sized(&self) -> AffineQuadratic<Dyn, Dyn> {
+        AffineQuadratic {
+            lqr: self.lqr.runtime_sized(),
+            q: VectorOf::<Dyn>::from_column_slice(self.q.as_slice()),
+            r: VectorOf::<Dyn>::from_column_slice(self.r.as_slice()),
+        }
+    }
 }
 
-impl<const NX: usize, const NU: usize> Dynamics<Const<NX>, Const<NU>> for AffineQuadratic<NX, NU> {
-    fn step(&self, x: &Vector<NX>, u: &Vector<NU>) -> Vector<NX> {
+impl<X: Dim, U: Dim> Dynamics<X, U> for AffineQuadratic<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+    Self: Sync,
+    LqrOf<X, U>: Sync,
+{
+    fn dims(&self) -> (X, U) {
+        self.lqr.dims()
+    }
+    fn step(&self, x: &VectorOf<X>, u: &VectorOf<U>) -> VectorOf<X> {
         self.lqr.step(x, u)
     }
-    fn linearize(&self, x: &Vector<NX>, u: &Vector<NU>) -> Linearization<Const<NX>, Const<NU>> {
+    fn step_into(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut VectorOf<X>) {
+        self.lqr.step_into(x, u, out)
+    }
+    fn linearize(&self, x: &VectorOf<X>, u: &VectorOf<U>) -> Linearization<X, U> {
         self.lqr.linearize(x, u)
     }
-    fn contract_hessian(
-        &self,
-        x: &Vector<NX>,
-        u: &Vector<NU>,
-        w: &Vector<NX>,
-    ) -> Contraction<Const<NX>, Const<NU>> {
+    fn contract_hessian(&self, x: &VectorOf<X>, u: &VectorOf<U>, w: &VectorOf<X>) -> Contraction<X, U> {
         self.lqr.contract_hessian(x, u, w)
     }
-    fn linearize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut Linearization<Const<NX>, Const<NU>>) {
+    fn contract_hessian_into(
+        &self,
+        x: &VectorOf<X>,
+        u: &VectorOf<U>,
+        w: &VectorOf<X>,
+        out: &mut Contraction<X, U>,
+    ) {
+        self.lqr.contract_hessian_into(x, u, w, out)
+    }
+    fn linearize_into(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut Linearization<X, U>) {
         self.lqr.linearize_into(x, u, out)
     }
     fn is_affine(&self) -> bool {
@@ -127,41 +155,59 @@ impl<const NX: usize, const NU: usize> Dynamics<Const<NX>, Const<NU>> for Affine
     }
 }
 
-impl<const NX: usize, const NU: usize> RunningCost<Const<NX>, Const<NU>> for AffineQuadratic<NX, NU> {
-    fn cost(&self, x: &Vector<NX>, u: &Vector<NU>) -> f64 {
-        RunningCost::cost(&self.lqr, x, u) + self.q.dot(x) + self.r.dot(u)
+impl<X: Dim, U: Dim> RunningCost<X, U> for AffineQuadratic<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+    Self: Sync,
+    LqrOf<X, U>: Sync,
+{
+    fn cost(&self, x: &VectorOf<X>, u: &VectorOf<U>) -> f64 {
+        RunningCost::cost(&self.lqr, x, u) + self.linear_terms(x, u)
     }
-    fn quadratize(&self, x: &Vector<NX>, u: &Vector<NU>) -> CostQuadratic<Const<NX>, Const<NU>> {
+    fn quadratize(&self, x: &VectorOf<X>, u: &VectorOf<U>) -> CostQuadratic<X, U> {
         let mut out = RunningCost::quadratize(&self.lqr, x, u);
         self.add_linear_terms(x, u, &mut out);
         out
     }
-    fn quadratize_into(&self, x: &Vector<NX>, u: &Vector<NU>, out: &mut CostQuadratic<Const<NX>, Const<NU>>) {
+    fn quadratize_into(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut CostQuadratic<X, U>) {
         RunningCost::quadratize_into(&self.lqr, x, u, out);
         self.add_linear_terms(x, u, out);
     }
 }
 
-impl<const NX: usize, const NU: usize> AffineQuadratic<NX, NU> {
-    fn add_linear_terms(
-        &self,
-        x: &Vector<NX>,
-        u: &Vector<NU>,
-        out: &mut CostQuadratic<Const<NX>, Const<NU>>,
-    ) {
-        out.l += self.q.dot(x) + self.r.dot(u);
-        out.lx += self.q;
-        out.lu += self.r;
+impl<X: Dim, U: Dim> AffineQuadratic<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+{
+    /// `q . x + r . u`.
+    fn linear_terms(&self, x: &VectorOf<X>, u: &VectorOf<U>) -> f64 {
+        dot(self.q.as_slice(), x.as_slice()) + dot(self.r.as_slice(), u.as_slice())
+    }
+
+    fn add_linear_terms(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut CostQuadratic<X, U>) {
+        out.l += self.linear_terms(x, u);
+        add_assign(&mut out.lx, &self.q);
+        add_assign(&mut out.lu, &self.r);
     }
 }
 
-impl<const NX: usize, const NU: usize> TerminalCost<Const<NX>> for AffineQuadratic<NX, NU> {
-    fn cost(&self, x: &Vector<NX>) -> f64 {
-        TerminalCost::cost(&self.lqr, x) + self.q.dot(x)
+impl<X: Dim, U: Dim> TerminalCost<X> for AffineQuadratic<X, U>
+where
+    DefaultAllocator: Alloc<X, U>,
+    Self: Sync,
+    LqrOf<X, U>: Sync,
+{
+    fn cost(&self, x: &VectorOf<X>) -> f64 {
+        TerminalCost::cost(&self.lqr, x) + dot(self.q.as_slice(), x.as_slice())
     }
-    fn quadratize(&self, x: &Vector<NX>) -> (f64, Vector<NX>, Matrix<NX, NX>) {
+    fn quadratize(&self, x: &VectorOf<X>) -> (f64, VectorOf<X>, MatrixOf<X, X>) {
         let (l, lx, lxx) = TerminalCost::quadratize(&self.lqr, x);
-        (l + self.q.dot(x), lx + self.q, lxx)
+        (l + dot(self.q.as_slice(), x.as_slice()), lx + &self.q, lxx)
+    }
+    fn quadratize_into(&self, x: &VectorOf<X>, g: &mut VectorOf<X>, h: &mut MatrixOf<X, X>) -> f64 {
+        let l = TerminalCost::quadratize_into(&self.lqr, x, g, h);
+        add_assign(g, &self.q);
+        l + dot(self.q.as_slice(), x.as_slice())
     }
 }
 
@@ -183,16 +229,18 @@ fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json:
     match a.problem {
         Problem::Random => {
             let sys = Lqr::<NX, NU>::random_stable(a.seed);
+            let runtime = sys.runtime_sized();
             let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed.wrapping_add(1));
             let mut gauss = || -> f64 { StandardNormal.sample(&mut rng) };
             let x0 = Vector::<NX>::from_fn(|_, _| gauss());
             let init: Vec<Vector<NU>> = (0..a.horizon)
                 .map(|_| Vector::<NU>::from_fn(|_, _| gauss()))
                 .collect();
-            time_both(a, &sys, &x0, &init)
+            time_both(a, (&sys, &runtime), &x0, &init)
         }
         Problem::Crocoddyl => {
-            let sys = AffineQuadratic::<NX, NU>::crocoddyl();
+            let sys = AffineQuadratic::<Const<NX>, Const<NU>>::crocoddyl();
+            let runtime = sys.runtime_sized();
             let x0 = Vector::<NX>::from_fn(|i, _| {
                 if NX == 1 {
                     -1.0
@@ -201,7 +249,7 @@ fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json:
                 }
             });
             let init = vec![Vector::<NU>::zeros(); a.horizon];
-            let mut out = time_both(a, &sys, &x0, &init)?;
+            let mut out = time_both(a, (&sys, &runtime), &x0, &init)?;
             if (NX, NU, a.horizon) == (12, 3, 100) {
                 let (j0, j1) = CROCODDYL_12_3_100;
                 let (c0, c1) = (out["initial_cost"].as_f64(), out["cost_after_iteration"].as_f64());
@@ -217,26 +265,26 @@ fn time_lqr<const NX: usize, const NU: usize>(a: &LqrArgs) -> Result<serde_json:
     }
 }
 
-/// The timing of [`time_solve`] on the fixed-size problem, and the same problem through the
-/// runtime-sized path (`Dyn` dimensions, [`RuntimeSized`]) as `runtime_sized_*` fields; the two
-/// must reach the same costs.
-fn time_both<M, const NX: usize, const NU: usize>(
+/// The timing of [`time_solve`] on the fixed-size problem, and on the same problem with
+/// run-time sizes (`Dyn` dimensions, the same generic evaluation) as `runtime_sized_*` fields;
+/// the two must reach the same costs, bit for bit.
+fn time_both<M, D, const NX: usize, const NU: usize>(
     a: &LqrArgs,
-    sys: &M,
+    (sys, runtime): (&M, &D),
     x0: &Vector<NX>,
     init: &[Vector<NU>],
 ) -> Result<serde_json::Value>
 where
     M: Dynamics<Const<NX>, Const<NU>> + RunningCost<Const<NX>, Const<NU>> + TerminalCost<Const<NX>>,
+    D: Dynamics<Dyn, Dyn> + RunningCost<Dyn, Dyn> + TerminalCost<Dyn>,
 {
     let (fixed, costs) = time_solve(a, sys, Const::<NX>, Const::<NU>, x0, init)?;
-    let runtime = RuntimeSized::<_, NX, NU>::new(sys);
     let x0d = VectorOf::<Dyn>::from_column_slice(x0.as_slice());
     let initd: Vec<VectorOf<Dyn>> = init
         .iter()
         .map(|u| VectorOf::<Dyn>::from_column_slice(u.as_slice()))
         .collect();
-    let (dynamic, dyn_costs) = time_solve(a, &runtime, Dyn(NX), Dyn(NU), &x0d, &initd)?;
+    let (dynamic, dyn_costs) = time_solve(a, runtime, Dyn(NX), Dyn(NU), &x0d, &initd)?;
     if costs != dyn_costs {
         bail!("the runtime-sized path reached the costs {dyn_costs:?}, the fixed-size one {costs:?}");
     }
@@ -257,7 +305,7 @@ where
         "runtime_sized_p90_iteration_seconds": quantile(&dynamic, 0.9),
         "initial_cost": costs.0,
         "cost_after_iteration": costs.1,
-        "timed": "Ddp::solve with max_iterations = 1 from the same controls: rollout, derivatives, backward pass, forward pass with line search; runtime_sized_*: the same problem with Dyn dimensions through RuntimeSized",
+        "timed": "Ddp::solve with max_iterations = 1 from the same controls: rollout, derivatives, backward pass, forward pass with line search; runtime_sized_*: the same problem with Dyn dimensions (a model of run-time sizes, the same generic evaluation)",
     }))
 }
 
@@ -350,7 +398,7 @@ mod tests {
     /// iteration reaches Crocoddyl's optimum, after which no further reduction is expected.
     #[test]
     fn crocoddyl_problem_matches_crocoddyl() {
-        let sys = AffineQuadratic::<12, 3>::crocoddyl();
+        let sys = AffineQuadratic::<Const<12>, Const<3>>::crocoddyl();
         let x = Vector::<12>::from_fn(|i, _| 0.3 * i as f64 - 1.0);
         let u = Vector::<3>::new(0.5, -1.5, 2.0);
         let exact = RunningCost::quadratize(&sys, &x, &u);

@@ -205,6 +205,25 @@ where
     })
 }
 
+/// `v^T m v` for a square `m`: the sum over `j` of `v_j (m_j . v)`, `m_j` the `j`-th column
+/// (contiguous), so that it reads `m` once in storage order and allocates nothing.
+#[inline(always)]
+pub fn quadratic_form<N: Dim>(m: &MatrixOf<N, N>, v: &VectorOf<N>) -> f64
+where
+    DefaultAllocator: Allocator<N, N> + Allocator<N>,
+{
+    let n = v.len();
+    let (m, v) = (m.as_slice(), v.as_slice());
+    small!(n, {
+        let (m, v) = (&m[..n * n], &v[..n]);
+        let mut s = 0.0;
+        for (j, &vj) in v.iter().enumerate() {
+            s += vj * dot(&m[j * n..(j + 1) * n], v);
+        }
+        s
+    })
+}
+
 /// Rows `i0..i0 + W` of column `j` of `beta c + a b` (`a` is `r x k`),
 /// accumulated in a local array so that the sums stay in registers.
 #[inline(always)]
@@ -860,6 +879,30 @@ mod tests {
             let scale: f64 = a.iter().zip(b.iter()).map(|(x, y)| (x * y).abs()).sum();
             assert!((dot(a.as_slice(), b.as_slice()) - plain).abs() <= 1e-14 * scale);
         }
+    }
+
+    /// `v^T m v` against nalgebra's product to rounding, and the same bits for both kinds of
+    /// sizes (below, at and above the dispatch's 16).
+    #[test]
+    fn quadratic_form_matches_the_product_for_both_kinds_of_sizes() {
+        fn check<const N: usize>(rng: &mut rand::rngs::StdRng) {
+            let (m, v) = (random::<N, N>(rng), random::<N, 1>(rng));
+            let q = quadratic_form(&m, &v);
+            let scale = (m.abs() * v.abs()).dot(&v.abs());
+            assert!((q - v.dot(&(m * v))).abs() <= 1e-13 * scale, "N = {N}");
+            let vd = nalgebra::DVector::<f64>::from_column_slice(v.as_slice());
+            assert_eq!(
+                quadratic_form(&dynamic(&m), &vd).to_bits(),
+                q.to_bits(),
+                "N = {N}"
+            );
+        }
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        check::<1>(&mut rng);
+        check::<3>(&mut rng);
+        check::<12>(&mut rng);
+        check::<16>(&mut rng);
+        check::<19>(&mut rng);
     }
 
     /// The in-place factor and solve give nalgebra's `Cholesky` bits, for both kinds of sizes,
