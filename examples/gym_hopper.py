@@ -9,7 +9,9 @@ Recipe (all computed from the installed packages; the only asset is gymnasium's 
 hopper.xml, read from ``gym.make("Hopper-v5").unwrapped.fullpath``):
 
   planner model  hopper.xml with the Euler integrator (0.002 s, 4 substeps = one 8 ms env
-                 step), Jacobians from one ``mjd_transitionFD`` per env step, iLQR.
+                 step), iLQR; Jacobians: online, ``mjd_transitionFD`` of each substep chained
+                 over the env step; offline stages 1 and 3, one ``mjd_transitionFD`` at the
+                 first substep held over the env step (4x cheaper).
   offline 1      plain MPC (horizon 60, 2 iterations) from ``reset(seed=0)``, on the env
                  with its integrator switched to Euler, until it falls (504 steps);
   offline 2      ``ihmpc.optimize_cycle`` on the best-recurring stride of that run (steps
@@ -49,20 +51,21 @@ planning, env stepping and bookkeeping, without the GIF); the offline stage's ti
 cycle; every setting and the package versions. A GIF of episode 0 is rendered afterwards
 from the recorded states, outside every timed interval.
 
-Measured (one 2-core machine shared with other jobs, mujoco 4.1.0, gymnasium 1.4.0; the
-command above): the offline stage takes 40-55 s (plain MPC 22-28 s, optimize_cycle 11-18 s,
-the IHMPC run 5-7 s, the shooting 1 s, depending on the load) and gives the same arrays on
-every run: plain MPC falls after 504 steps; the first cycle (steps 338..398) keeps a residual
-of 0.14 at 2.34 m/s; the IHMPC run lasts 724 steps; the closed stride is 548..616, 68 steps,
-shift 0.921 m, 1.693 m/s, residual 1.2e-12. With the "adaptive" preset on seeds 0-9 (the
-same returns on every run): 9/10 episodes of 1000 steps (seed 7 falls after 467 steps),
-returns 2602-2802 for the full ones, mean return 2520.4, mean forward speed 1.67 m/s; plan
-time median 4.8-5.7 ms, max 53-67 ms; real-time factor 0.83-1.0. On seeds 10-19
-(``--seed 10``): 7/10 full episodes (seeds 11, 12 and 14 fall after 364, 285 and 212
-steps, during the start on the horizon-30 planner), mean return 2085.3, plan median
-4.9 ms. The goal of 10/10 episodes and a mean return of 3000 (TD3's 3,564 after a million
-training steps) is not reached: the cycle hops at 1.69 m/s, so a full episode scores about
-2,650, and a fall costs the rest of the episode.
+Measured (one 2-core machine, mujoco 4.1.0, gymnasium 1.4.0; the command above): the offline
+stage takes 23-55 s (plain MPC 12-28 s, optimize_cycle 7-18 s, the IHMPC run 3-7 s, the
+shooting 1 s, depending on the load) and gives the same arrays on every run: plain MPC falls
+after 504 steps; the first cycle (steps 338..398) keeps a residual of 0.14 at 2.34 m/s; the
+IHMPC run lasts 724 steps; the closed stride is 548..616, 68 steps, shift 0.921 m,
+1.693 m/s, residual 1.2e-12. With the "adaptive" preset on seeds 0-9: 9/10 episodes of 1000
+steps (seed 3 falls after 473 steps), returns 2593-2643 for the full ones, mean return
+2478.7, mean forward speed 1.62 m/s; plan time median 5.8 ms, max 29.8 ms; real-time factor
+0.89. On seeds 10-19 (``--seed 10``): 7/10 full episodes (seeds 10, 15 and 17 fall after
+431, 196 and 363 steps, during the start on the horizon-30 planner), mean return 2108.3, plan
+median 5.9 ms. With the first substep's Jacobians held over the env step in the online
+planners too (4x cheaper; plan median 3.3 ms): 8/10 (2321.3) and 5/10 (1785.8). The goal of
+10/10 episodes and a mean return of 3000 (TD3's 3,564 after a million training steps) is not
+reached: the cycle hops at 1.69 m/s, so a full episode scores about 2,650, and a fall costs
+the rest of the episode.
 """
 from __future__ import annotations
 
@@ -165,8 +168,9 @@ class EulerHopper(ihmpc.mujoco.Stepper):
 
 def make_model(terms, jac):
     """The planner's model: ``jac="first"`` takes one mjd_transitionFD at the first substep
-    held over the env step (4x cheaper, as good in closed loop); ``"full"`` chains all four
-    (value fit)."""
+    held over the env step (4x cheaper; the offline closed loops); ``"full"`` chains all four
+    (the value fit and the online planners: 16 of 20 full episodes on seeds 0-19 against 13
+    of 20 with "first")."""
     m = euler_mjmodel()
     return ihmpc.mujoco.model(m, SUBSTEPS, cost=ihmpc.mujoco.cost(m, terms), centered=False,
                               jacobians="first" if jac == "first" else "chained")
@@ -615,7 +619,7 @@ def main(argv=None):
         f"average cost {cyc.average_cost:.4f}; value fit {info['seconds']['value_fit']:.1f} s")
 
     # ---- online stage: the real Hopper-v5 (RK4), planner model as above.
-    model = make_model(ONLINE_TERMS, "first")
+    model = fit_model   # the planners step the same model (chained Jacobians)
     env = gym.make(ENV_ID)
     episodes, t_online = [], time.perf_counter()
     for e in range(a.episodes):
@@ -666,7 +670,8 @@ def main(argv=None):
             second_order=False, control_bounds=BOUNDS, replan_guard=REPLAN_GUARD,
             planner_model=dict(xml=gym.make(ENV_ID).unwrapped.fullpath, integrator="Euler",
                                timestep=0.008 / SUBSTEPS, substeps=SUBSTEPS,
-                               jacobians="one mjd_transitionFD per step: A^4, sum A^j B",
+                               jacobians="chained mjd_transitionFD of every substep",
+                               offline_closed_loop_jacobians="one mjd_transitionFD per step: A^4, sum A^j B",
                                value_fit_jacobians="chained mjd_transitionFD of every substep"),
             value_fit=dict(invariant=[0], least_squares=True),
             online_cost_terms=ONLINE_TERMS, offline_cost_terms=OFFLINE_TERMS, offline=OFFLINE,
