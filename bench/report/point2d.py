@@ -83,9 +83,11 @@ def agreement(s):
             rows.append(f"| {name(k, 'paper')} | " + " | ".join(cells) + " |")
     h12 = s["policy_agreement"].get("ihmpc_h12")
     if h12 is not None:
-        verdict = "reached" if h12 >= 0.95 else "**not reached**"
+        def verdict(aim):
+            return "reached" if h12 >= aim else "**not reached**"
         with_what = "with the default terminal cost (the far field)" if terminal == "far_field" else "with the paper's models"
-        rows += ["", f"The aim of 95% at horizon 12 {with_what} is {verdict}: {pct(h12)} (`policy_agreement.ihmpc_h12`)."]
+        rows += ["", f"At horizon 12 {with_what}, the aim of 95% is {verdict(0.95)} and the goal of 98% "
+                 f"{verdict(0.98)}: {pct(h12)} (`policy_agreement.ihmpc_h12`)."]
         if "ihmpc_h12" in paper:
             rows[-1] += f" With the paper's quadratic models alone: {pct(paper['ihmpc_h12'])} (`policy_agreement_paper_terminal.ihmpc_h12`)."
     return "\n".join(rows)

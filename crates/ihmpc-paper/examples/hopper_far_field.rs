@@ -8,7 +8,8 @@
 //!
 //! Environment: `FACTORS=1,100` (terminal Hessian factors), `TRIALS=60` (recovery starts, the
 //! pipeline's distribution and seed), `TOP_TRIALS=30` (80 cm starts), `RADII=0.5,1,1.5,2`,
-//! `DIRECTIONS=2`, `ROUNDS=1`, `CUBIC=1`.
+//! `DIRECTIONS=2`, `ROUNDS=1`, `WINDOW=3`, `STEPS=150`, `CUBIC=1` (the settings the measured table in
+//! docs/point2d.md was taken with, not the library's defaults).
 
 use ihmpc::controller::Ihmpc;
 use ihmpc::controller::far_field::{self, FarFieldOptions};
@@ -30,6 +31,8 @@ fn main() -> anyhow::Result<()> {
         radii: env_list("RADII", vec![0.5, 1.0, 1.5, 2.0])?,
         directions: env_list("DIRECTIONS", vec![2])?[0],
         rounds: env_list("ROUNDS", vec![1])?[0],
+        window: env_list("WINDOW", vec![3])?[0],
+        steps: env_list("STEPS", vec![150])?[0],
         cubic: env_list("CUBIC", vec![1])?[0] == 1,
         ..FarFieldOptions::default()
     };

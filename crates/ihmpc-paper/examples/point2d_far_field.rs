@@ -4,7 +4,9 @@
 //!
 //! `cargo run --release --example point2d_far_field` (environment: `HORIZONS=2,12,20`,
 //! `FIT_HORIZON=12` the planner whose closed loop the coefficients are fitted to, `GRID=200`,
-//! `ROUNDS=2`, `RADII=0.5,1,1.5,2`, `DIRECTIONS=2`, `WINDOW=3`).
+//! `ROUNDS`, `RADII`, `DIRECTIONS`, `WINDOW`, `STEPS`, `CUBIC=0|1`, each defaulting to
+//! `FarFieldOptions::default()`; `ORACLE=mdp`
+//! fits the same form to the MDP's value at the same starts instead, a diagnostic of the form).
 
 use ihmpc::controller::far_field::{self, FarFieldOptions};
 use ihmpc_paper::experiments::point2d::{self, Point2dConfig};
@@ -23,13 +25,16 @@ fn main() -> anyhow::Result<()> {
     let horizons: Vec<usize> = list("HORIZONS", "2,12,20")?;
     let fit_horizon: usize = list("FIT_HORIZON", "12")?[0];
     let grid_nodes: usize = list("GRID", "200")?[0];
+    let d = FarFieldOptions::default();
+    let radii = d.radii.iter().map(f64::to_string).collect::<Vec<_>>().join(",");
     let options = FarFieldOptions {
-        radii: list("RADII", "0.5,1,1.5,2")?,
-        directions: list("DIRECTIONS", "2")?[0],
-        rounds: list("ROUNDS", "2")?[0],
-        window: list("WINDOW", "3")?[0],
-        cubic: std::env::var("CUBIC").map_or(true, |v| v != "0"),
-        ..FarFieldOptions::default()
+        radii: list("RADII", &radii)?,
+        directions: list("DIRECTIONS", &d.directions.to_string())?[0],
+        rounds: list("ROUNDS", &d.rounds.to_string())?[0],
+        window: list("WINDOW", &d.window.to_string())?[0],
+        steps: list("STEPS", &d.steps.to_string())?[0],
+        cubic: std::env::var("CUBIC").map_or(d.cubic, |v| v != "0"),
+        ..d.clone()
     };
     let config = Point2dConfig {
         progress: false,
@@ -43,6 +48,31 @@ fn main() -> anyhow::Result<()> {
     let t = Instant::now();
     let mut planner = point2d::policy_planner(&config, &paper, fit_horizon)?;
     let rounds = if std::env::var("ONLY").as_deref() == Ok("paper") {
+        Vec::new()
+    } else if std::env::var("ORACLE").as_deref() == Ok("mdp") {
+        // Diagnostic: the same functional form fitted to the MDP's value at the same starts
+        // (the nearest cycle point's model value plus the MDP's rise above that point), the
+        // best this form can do with a perfect oracle.
+        let weights = *planner.weights();
+        let value = planner.value().clone();
+        let samples: Vec<_> = far_field::sample_starts(&value, &weights, &options)
+            .into_iter()
+            .map(|x| {
+                let i = value.nearest(&x, &weights);
+                let rise =
+                    sol.grid.interpolate(&sol.value, &x) - sol.grid.interpolate(&sol.value, &value.states[i]);
+                (x, value.v[i] + rise)
+            })
+            .collect();
+        let field = far_field::fit_coefficients(
+            &value,
+            &weights,
+            1.0, // policy_planner's terminal Hessian factor
+            &samples,
+            options.window,
+            options.cubic,
+        );
+        planner.set_far_field(field)?;
         Vec::new()
     } else {
         far_field::fit(&mut planner, &config.problem, &options)?

@@ -89,7 +89,8 @@ fn horizon_12_is_limited_by_the_terminal_models_far_from_the_cycle() {
     );
 
     // The far field fitted to the planner's closed loop (beyond the paper) closes most of the
-    // gap. Measured: 95.2% overall; 99.1% (< 0.5), 91.8% (0.5-1.0), 92.6% (1.0-1.5).
+    // gap. Measured: 98.7% overall (88.8% without); 99.6% (< 0.5), 98.8% (0.5-1.0), 97.6%
+    // (1.0-1.5).
     let far = stage_value.terminal_model();
     assert!(!far.far.is_empty() && far.far.iter().all(|b| *b >= 0.0));
     let with_far = ihmpc_policy_grid(&config, &grid, far, h).unwrap();
@@ -104,12 +105,12 @@ fn horizon_12_is_limited_by_the_terminal_models_far_from_the_cycle() {
     )
     .unwrap();
     assert!(
-        a_far > a_quadratic + 0.05 && a_far > 0.94,
+        a_far > a_quadratic + 0.08 && a_far > 0.97,
         "far field {a_far}, quadratic {a_quadratic}"
     );
     for b in 1..3 {
         assert!(
-            far_bands[b].agreement > bands[b].agreement + 0.04,
+            far_bands[b].agreement > bands[b].agreement + 0.1,
             "{far_bands:?} {bands:?}"
         );
     }

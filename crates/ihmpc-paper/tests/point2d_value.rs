@@ -33,9 +33,18 @@ fn bellman_rhs(
     q(u)
 }
 
+/// The default problem with the paper's quadratic models alone: these tests check the value
+/// fit (§VI); the far field fitted on top of it is checked in `tests/point2d_ihmpc.rs`.
+fn quadratic_only() -> Point2dConfig {
+    Point2dConfig {
+        far_field: None,
+        ..Point2dConfig::default()
+    }
+}
+
 #[test]
 fn fitted_value_satisfies_the_average_cost_bellman_equation() {
-    let config = Point2dConfig::default();
+    let config = quadratic_only();
     let (cycle, _) = run_cycle(&config).unwrap();
     assert!(cycle.max_dynamics_residual < 1e-8);
     let v = run_value(&config, &cycle).unwrap();
@@ -81,7 +90,7 @@ fn fitted_value_satisfies_the_average_cost_bellman_equation() {
 
 #[test]
 fn backward_integration_of_the_exact_models_diverges_here_and_is_reported() {
-    let config = Point2dConfig::default();
+    let config = quadratic_only();
     let (cycle, _) = run_cycle(&config).unwrap();
     let v = run_value(&config, &cycle).unwrap();
     // The ring cost is not convex inside the ring: the plain sweep blows up (documented), and
@@ -102,7 +111,7 @@ fn backward_integration_and_least_squares_agree_on_the_2d_problem() {
     // larger cost in the positive semi-definite order gives a larger Riccati solution). The
     // sweep of the exact cost started from the convexified models converges towards the
     // least-squares models.
-    let config = Point2dConfig::default();
+    let config = quadratic_only();
     let p = config.problem;
     let (cycle, _) = run_cycle(&config).unwrap();
     let v = run_value(&config, &cycle).unwrap();

@@ -56,10 +56,10 @@ impl Default for FarFieldOptions {
     fn default() -> Self {
         FarFieldOptions {
             radii: vec![0.5, 1.0, 1.5, 2.0],
-            directions: 2,
-            steps: 150,
+            directions: 12,
+            steps: 100,
             rounds: 2,
-            window: 3,
+            window: 0,
             seed: 1,
             cubic: true,
             end_radius: 0.5,
