@@ -9,7 +9,9 @@
 //! Environment: `FACTORS=1,100` (terminal Hessian factors), `TRIALS=60` (recovery starts, the
 //! pipeline's distribution and seed), `TOP_TRIALS=30` (80 cm starts), `RADII=0.5,1,1.5,2`,
 //! `DIRECTIONS=2`, `ROUNDS=1`, `WINDOW=3`, `STEPS=150`, `CUBIC=1` (the settings the measured table in
-//! docs/point2d.md was taken with, not the library's defaults).
+//! docs/point2d.md was taken with, not the library's defaults); `ORACLE_FACTOR=f` fits each
+//! factor's far field to the closed loop of the planner with factor `f` instead of its own
+//! (one round).
 
 use ihmpc::controller::Ihmpc;
 use ihmpc::controller::far_field::{self, FarFieldOptions};
@@ -27,6 +29,7 @@ fn main() -> anyhow::Result<()> {
     let factors: Vec<f64> = env_list("FACTORS", vec![1.0, 100.0])?;
     let trials: usize = env_list("TRIALS", vec![60])?[0];
     let top_trials: usize = env_list("TOP_TRIALS", vec![30])?[0];
+    let oracle_factor: Option<f64> = env_list("ORACLE_FACTOR", Vec::<f64>::new())?.first().copied();
     let options = FarFieldOptions {
         radii: env_list("RADII", vec![0.5, 1.0, 1.5, 2.0])?,
         directions: env_list("DIRECTIONS", vec![2])?[0],
@@ -85,7 +88,48 @@ fn main() -> anyhow::Result<()> {
     for &scale in &factors {
         let t = Instant::now();
         let mut p = planner(scale, &fit.value)?;
-        let rounds = far_field::fit(&mut p, &plant, &options)?;
+        let rounds = match oracle_factor {
+            // The coefficients for this factor's quadratic models, fitted to the closed loop
+            // of the planner with the oracle's factor (its runs long enough to end on the
+            // cycle, where the oracle's terminal cost adds nothing).
+            Some(f) => {
+                let weights = *p.weights();
+                let values = far_field::sample_starts(&fit.value, &weights, &options)
+                    .into_par_iter()
+                    .map_init(
+                        || planner(f, &fit.value),
+                        |oracle, x| {
+                            let oracle = oracle.as_mut().map_err(|e| anyhow::anyhow!("{e}"))?;
+                            let v = far_field::closed_loop_value(
+                                oracle,
+                                &plant,
+                                &x,
+                                options.steps,
+                                options.end_radius,
+                            )?;
+                            anyhow::Ok(v.map(|v| (x, v)))
+                        },
+                    )
+                    .collect::<anyhow::Result<Vec<_>>>()?;
+                let samples: Vec<_> = values.into_iter().flatten().collect();
+                let field = far_field::fit_coefficients(
+                    &fit.value,
+                    &weights,
+                    scale,
+                    &samples,
+                    options.window,
+                    options.cubic,
+                );
+                println!(
+                    "factor {scale}: oracle factor {f}: {} of {} runs used",
+                    samples.len(),
+                    fit.value.len() * options.radii.len() * options.directions
+                );
+                p.set_far_field(field)?;
+                Vec::new()
+            }
+            None => far_field::fit(&mut p, &plant, &options)?,
+        };
         let far = p.value().clone();
         println!(
             "factor {scale}: far field fitted in {:.1} s: {}",
