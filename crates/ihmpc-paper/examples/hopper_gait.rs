@@ -14,7 +14,9 @@
 //! `HESSIAN_SCALE=s` replaces the factor (1: the paper's terminal cost); `CURVATURE=1` prints,
 //! for several horizons, the smallest eigenvalue of the planner's control Hessian at the cycle;
 //! `START_PHASE=i` and `START_NOISE=w` start the main IHMPC run from cycle point `i` moved by
-//! `w sin(1.7 k)` on coordinate `k`, and print its distance to the cycle over the last period.
+//! `w sin(1.7 k)` on coordinate `k`, and print its distance to the cycle over the last period;
+//! `POLISH=n` runs `n` rounds of policy iteration on the cycle (`polish`) and fits second-order
+//! models to the result.
 
 use ihmpc::controller::IhmpcOptions;
 use ihmpc::model::Const;
@@ -195,6 +197,10 @@ fn main() -> anyhow::Result<()> {
                 serde_json::to_string(&r)?
             );
         }
+        return Ok(());
+    }
+    if let Ok(iters) = std::env::var("POLISH") {
+        polish(&gait, iters.parse()?)?;
         return Ok(());
     }
     if let Ok(eps) = std::env::var("PERTURB") {
@@ -454,4 +460,148 @@ fn table(h: &ihmpc_paper::systems::hopper::Hopper, c: &ihmpc::cycle::LimitCycle<
             h.clearance(x)
         );
     }
+}
+
+/// `POLISH=n`: policy iteration on the cycle. Each round fits the iLQR value models, takes the
+/// DDP step `u(i) + alpha k(i) + K(i) dx` as a time-indexed periodic policy, runs it on the
+/// planners' model until its orbit closes, and keeps the last period as the new cycle if its
+/// average cost is lower (halving alpha otherwise).
+fn polish(gait: &hopper::GaitStage, rounds: usize) -> anyhow::Result<()> {
+    use ihmpc::model::Vector;
+    let h = &gait.hopper;
+    let n = gait.cycle.len();
+    let mut cycle = gait.cycle.clone();
+    let mut alpha = 1.0;
+    let limit = h.config().torque_limit.value().unwrap_or(f64::INFINITY);
+    for round in 0..rounds {
+        let fit = hopper::fit_value(h, &gait.cost, &cycle, &hopper::value_options(false))?;
+        let v = &fit.value;
+        let mut ks = Vec::with_capacity(n);
+        let mut gains = Vec::with_capacity(n);
+        for i in 0..n {
+            let j = (i + 1) % n;
+            let lin = h.linearize(&v.states[i], &v.controls[i]);
+            let c = gait.cost.quadratize(&v.states[i], &v.controls[i]);
+            let q = ihmpc::ddp::q_coefficients(&lin, &c, &v.vx[j], &v.vxx[j], None);
+            let b = ihmpc::ddp::backward_step(&q, 1e-8, None).ok_or_else(|| anyhow::anyhow!("Q_uu"))?;
+            ks.push(b.k);
+            gains.push(b.gain);
+        }
+        let kmax = ks.iter().map(|k| k.amax()).fold(0.0, f64::max);
+        let mut accepted = false;
+        while alpha > 1e-4 {
+            // Run the policy for up to 60 periods; the orbit closes when a period's start
+            // repeats (horizontal position aside).
+            let mut x = cycle.states[0];
+            let mut states: Vec<Vector<10>> = Vec::new();
+            let mut controls: Vec<Vector<2>> = Vec::new();
+            let mut closure = f64::INFINITY;
+            let mut ok = true;
+            for _period in 0..60 {
+                let start = x;
+                states.clear();
+                controls.clear();
+                for i in 0..n {
+                    let d = v.delta(i, &x);
+                    let mut u = v.controls[i] + ks[i] * alpha + gains[i] * d;
+                    u.apply(|e| *e = e.clamp(-limit, limit));
+                    states.push(x);
+                    controls.push(u);
+                    x = h.step(&x, &u);
+                }
+                if !x.iter().all(|e| e.is_finite()) {
+                    ok = false;
+                    break;
+                }
+                let mut e = x - start;
+                e[0] = 0.0;
+                closure = e.norm();
+                if closure < 1e-11 {
+                    break;
+                }
+            }
+            if !ok {
+                alpha *= 0.5;
+                continue;
+            }
+            let mut shift = Vector::<10>::zeros();
+            shift[0] = x[0] - states[0][0];
+            let x0 = states[0][0];
+            for s in &mut states {
+                s[0] -= x0;
+            }
+            let mut next = cycle.clone();
+            for i in 0..n {
+                next.states[i] = states[i];
+                next.controls[i] = controls[i];
+                next.costs[i] = gait.cost.cost(&states[i], &controls[i]);
+            }
+            next.shift = shift;
+            for i in 0..n {
+                let f = h.step(&next.states[i], &next.controls[i]);
+                next.residuals[i] = next.successor(i) - f;
+            }
+            next.average_cost = next.costs.iter().sum::<f64>() / n as f64;
+            next.max_dynamics_residual = next.residuals.iter().map(|r| r.norm()).fold(0.0, f64::max);
+            println!(
+                "round {round} alpha {alpha}: max |k| {kmax:.3e}, average cost {:.5} -> {:.5}, speed {:.4} m/s, closure {closure:.1e}, residual {:.1e}",
+                cycle.average_cost,
+                next.average_cost,
+                shift[0] / (n as f64 * h.time_step()),
+                next.max_dynamics_residual
+            );
+            if next.average_cost < cycle.average_cost {
+                cycle = next;
+                accepted = true;
+                alpha = (alpha * 2.0).min(1.0);
+                break;
+            }
+            alpha *= 0.5;
+        }
+        if !accepted {
+            println!("round {round}: no improving step (max |k| {kmax:.3e})");
+            break;
+        }
+    }
+    let fit = hopper::fit_value(h, &gait.cost, &cycle, &hopper::value_options(false))?;
+    let (kmax, qmax) = hopper::cycle_stationarity(h, &gait.cost, &fit.value, 1e-8);
+    println!(
+        "polished: max |k| {kmax:.3e} N m, max |Q_u| {qmax:.3e}, average cost {:.5}",
+        cycle.average_cost
+    );
+    match hopper::fit_value(h, &gait.cost, &cycle, &hopper::value_options(true)) {
+        Ok(f2) => {
+            print_fit("full second-order (polished)", &f2);
+            let polished = hopper::GaitStage {
+                cycle: cycle.clone(),
+                ..gait.clone()
+            };
+            for (name, value) in [("iLQR", &fit.value), ("second-order", &f2.value)] {
+                for hz in [2, 10] {
+                    let eig: Vec<f64> = (0..n)
+                        .map(|p| hopper::planner_curvature(&polished, value, 1.0, p, hz))
+                        .collect();
+                    let min = eig.iter().copied().fold(f64::INFINITY, f64::min);
+                    println!(
+                        "{name}: factor 1, horizon {hz}: {} of {n} phases negative, smallest {min:.3e}",
+                        eig.iter().filter(|&&e| e < 0.0).count()
+                    );
+                }
+                let mut opts = IhmpcOptions::paper(10);
+                opts.ddp.second_order = false;
+                let (r, _) = hopper::run_ihmpc(
+                    h.clone(),
+                    h,
+                    &gait.cost,
+                    value.clone(),
+                    opts,
+                    &cycle.states[0],
+                    500,
+                )?;
+                println!("  ihmpc factor 1 ({name}) {}", serde_json::to_string(&r)?);
+            }
+        }
+        Err(e) => println!("second-order fit on the polished cycle: {e}"),
+    }
+    Ok(())
 }
