@@ -291,7 +291,7 @@ fn main() -> anyhow::Result<()> {
             Err(_) => hopper::TERMINAL_HESSIAN_SCALE,
         };
         for s in [1.0, scale] {
-            for hz in [1, 2, 5, 10, 20] {
+            for hz in [1, 2, 5, 10, 20, 40] {
                 let eig: Vec<f64> = (0..n)
                     .map(|p| hopper::planner_curvature(&gait, &fit.value, s, p, hz))
                     .collect();
