@@ -86,8 +86,8 @@ def agreement(s):
         def verdict(aim):
             return "reached" if h12 >= aim else "**not reached**"
         with_what = "with the default terminal cost (the far field)" if terminal == "far_field" else "with the paper's models"
-        rows += ["", f"At horizon 12 {with_what}, the aim of 95% is {verdict(0.95)} and the goal of 98% "
-                 f"{verdict(0.98)}: {pct(h12)} (`policy_agreement.ihmpc_h12`)."]
+        rows += ["", f"At horizon 12 {with_what}: {pct(h12)} (`policy_agreement.ihmpc_h12`); the aim of 95% "
+                 f"is {verdict(0.95)}, the goal of 98% {verdict(0.98)}."]
         if "ihmpc_h12" in paper:
             rows[-1] += f" With the paper's quadratic models alone: {pct(paper['ihmpc_h12'])} (`policy_agreement_paper_terminal.ihmpc_h12`)."
     return "\n".join(rows)
