@@ -4,7 +4,7 @@
 //!
 //! `cargo run --release --example point2d_far_field` (environment: `HORIZONS=2,12,20`,
 //! `FIT_HORIZON=12` the planner whose closed loop the coefficients are fitted to, `GRID=200`,
-//! `ROUNDS`, `RADII`, `DIRECTIONS`, `WINDOW`, `STEPS`, `CUBIC=0|1`, each defaulting to
+//! `ROUNDS`, `RADII`, `DIRECTIONS`, `WINDOW`, `STEPS`, `SEED`, `CUBIC=0|1`, each defaulting to
 //! `FarFieldOptions::default()`; `ORACLE=mdp`
 //! fits the same form to the MDP's value at the same starts instead, a diagnostic of the form).
 
@@ -33,6 +33,7 @@ fn main() -> anyhow::Result<()> {
         rounds: list("ROUNDS", &d.rounds.to_string())?[0],
         window: list("WINDOW", &d.window.to_string())?[0],
         steps: list("STEPS", &d.steps.to_string())?[0],
+        seed: list("SEED", &d.seed.to_string())?[0],
         cubic: std::env::var("CUBIC").map_or(d.cubic, |v| v != "0"),
         ..d.clone()
     };
