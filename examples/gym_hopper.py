@@ -24,7 +24,8 @@ hopper.xml, read from ``gym.make("Hopper-v5").unwrapped.fullpath``):
   online         per episode, from ``env.reset(seed=S+i)``, up to 1000 steps of the real
                  (RK4) env, every action from ``planner.plan(x)`` then ``planner.action(x)``.
                  Preset "adaptive": IHMPC h30 (terminal Hessians x10) at the start and
-                 whenever far from the cycle, IHMPC h10 (x100) when near it after step 250.
+                 whenever far from the cycle (2 DDP iterations per plan), IHMPC h10 (x100,
+                 1 iteration per plan, as the paper's) when near it after step 250.
 
 Choosing a stride. A stride is a pair of steps (i, j), 20 <= j - i < 90,
 whose states best repeat (rootx ignored, velocities weighted 0.1); it is not cut at
@@ -57,12 +58,16 @@ shooting 1 s, depending on the load) and gives the same arrays on every run: pla
 after 504 steps; the first cycle (steps 338..398) keeps a residual of 0.14 at 2.34 m/s; the
 IHMPC run lasts 724 steps; the closed stride is 548..616, 68 steps, shift 0.921 m,
 1.693 m/s, residual 1.2e-12. With the "adaptive" preset on seeds 0-9: 9/10 episodes of 1000
-steps (seed 3 falls after 473 steps), returns 2593-2643 for the full ones, mean return
-2478.7, mean forward speed 1.62 m/s; plan time median 5.8 ms, max 29.8 ms; real-time factor
-0.89. On seeds 10-19 (``--seed 10``): 7/10 full episodes (seeds 10, 15 and 17 fall after
-431, 196 and 363 steps, during the start on the horizon-30 planner), mean return 2108.3, plan
-median 5.9 ms. With the first substep's Jacobians held over the env step in the online
-planners too (4x cheaper; plan median 3.3 ms): 8/10 (2321.3) and 5/10 (1785.8). The goal of
+steps (seed 6 falls after 435 steps), returns 2591-2643 for the full ones, mean return
+2472.2, mean forward speed 1.62 m/s; plan time median 4.8 ms, max 67.2 ms; real-time factor
+0.69, on a host whose speed varied by 2x during the run (the same episodes' medians 2.9 ms
+per episode on a quieter hour). On seeds 10-19 (``--seed 10``): 7/10 full episodes (seeds 10,
+15 and 18 fall after 466, 196 and 355 steps, during the start on the horizon-30 planner),
+mean return 2119.2, plan median 4.4 ms. With 2 DDP iterations per plan on the fast planner
+(the previous setting): the same 16 of 20 full episodes on seeds 0-19 (mean 2293 against
+2296), plan median 7.6 against 3.9 ms measured back to back on seeds 0-1. With the first
+substep's Jacobians held over the env step in the online planners too (4x cheaper, 2
+iterations): 8/10 (2321.3) and 5/10 (1785.8). The goal of
 10/10 episodes and a mean return of 3000 (TD3's 3,564 after a million training steps) is not
 reached: the cycle hops at 1.69 m/s, so a full episode scores about 2,650, and a fall costs
 the rest of the episode.
@@ -118,8 +123,8 @@ ONLINE_TERMS = cost_terms(v=1.7, wy=50.0)    # the value fit and the online plan
 PRESETS = {
     # planners as (horizon, DDP iterations per plan, terminal_hessian_scale)
     "robust": dict(robust=(30, 2, 10.0), fast=None, switch=None),
-    "fast": dict(robust=(30, 2, 10.0), fast=(10, 2, 100.0), switch="fixed"),
-    "adaptive": dict(robust=(30, 2, 10.0), fast=(10, 2, 100.0), switch="adaptive"),
+    "fast": dict(robust=(30, 2, 10.0), fast=(10, 1, 100.0), switch="fixed"),
+    "adaptive": dict(robust=(30, 2, 10.0), fast=(10, 1, 100.0), switch="adaptive"),
 }
 SWITCH = dict(min_step=250, to_fast_below=0.3, to_robust_above=1.0,
               deviation_weights=[0, 1, 1, 1, 1, 1, .1, .1, .1, .1, .1, .1])
