@@ -9,8 +9,9 @@ Recipe (all computed from the installed packages; the only asset is gymnasium's 
 hopper.xml, read from ``gym.make("Hopper-v5").unwrapped.fullpath``):
 
   planner model  hopper.xml with the Euler integrator (0.002 s, 4 substeps = one 8 ms env
-                 step), iLQR; Jacobians: online, ``mjd_transitionFD`` of each substep chained
-                 over the env step; offline stages 1 and 3, one ``mjd_transitionFD`` at the
+                 step), iLQR; Jacobians: the value fit and the online start planner,
+                 ``mjd_transitionFD`` of each substep chained over the env step; the online
+                 fast planner and offline stages 1 and 3, one ``mjd_transitionFD`` at the
                  first substep held over the env step (4x cheaper).
   offline 1      plain MPC (horizon 60, 2 iterations) from ``reset(seed=0)``, on the env
                  with its integrator switched to Euler, until it falls (504 steps);
@@ -57,20 +58,20 @@ stage takes 23-55 s (plain MPC 12-28 s, optimize_cycle 7-18 s, the IHMPC run 3-7
 shooting 1 s, depending on the load) and gives the same arrays on every run: plain MPC falls
 after 504 steps; the first cycle (steps 338..398) keeps a residual of 0.14 at 2.34 m/s; the
 IHMPC run lasts 724 steps; the closed stride is 548..616, 68 steps, shift 0.921 m,
-1.693 m/s, residual 1.2e-12. With the "adaptive" preset on seeds 0-9: 9/10 episodes of 1000
-steps (seed 6 falls after 435 steps), returns 2591-2643 for the full ones, mean return
-2472.2, mean forward speed 1.62 m/s; plan time median 4.8 ms, max 67.2 ms; real-time factor
-0.69, on a host whose speed varied by 2x during the run (the same episodes' medians 2.9 ms
-per episode on a quieter hour). On seeds 10-19 (``--seed 10``): 7/10 full episodes (seeds 10,
-15 and 18 fall after 466, 196 and 355 steps, during the start on the horizon-30 planner),
-mean return 2119.2, plan median 4.4 ms. With 2 DDP iterations per plan on the fast planner
-(the previous setting): the same 16 of 20 full episodes on seeds 0-19 (mean 2293 against
-2296), plan median 7.6 against 3.9 ms measured back to back on seeds 0-1. With the first
-substep's Jacobians held over the env step in the online planners too (4x cheaper, 2
-iterations): 8/10 (2321.3) and 5/10 (1785.8). The goal of
-10/10 episodes and a mean return of 3000 (TD3's 3,564 after a million training steps) is not
-reached: the cycle hops at 1.69 m/s, so a full episode scores about 2,650, and a fall costs
-the rest of the episode.
+1.693 m/s, residual 1.2e-12. With the "adaptive" preset on seeds 0-9: 10/10 episodes of
+1000 steps, returns 2594-2644, mean return 2619.2, mean forward speed 1.62 m/s; plan time
+median 1.7 ms, max 38.3 ms; real-time factor 1.07. On seeds 10-19 (``--seed 10``): 5/10
+full episodes (seeds 14, 15 and 17 fall after 321, 196 and 484 steps during the start on the
+horizon-30 planner, seeds 11 and 19 after 792 and 805, after 64% and 40% of their steps on
+the fast planner), mean return 2021.5, plan median 2.1 ms. On seeds 20-39: 11/20. Seeds 0-9
+all running 1000 steps is the luck of those seeds: over seeds 0-39, 26 of 40 episodes run
+1000 steps, against 28 of 40 with the fast planner on chained Jacobians too (plan median 4.5
+against 2.2 ms, the two runs of seeds 20-39 side by side), and 16 of 20 on seeds 0-19 with 2
+iterations on the fast planner (7.6 against 3.9 ms with one, back to back on seeds 0-1).
+With the first substep's Jacobians in both online planners (2 iterations on the fast one):
+13 of 20 on seeds 0-19. A mean return of 3000 (TD3's 3,564 after a million training steps)
+is not reached: the cycle hops at 1.69 m/s, so a full episode scores about 2,650, and a fall
+costs the rest of the episode.
 """
 from __future__ import annotations
 
@@ -173,9 +174,9 @@ class EulerHopper(ihmpc.mujoco.Stepper):
 
 def make_model(terms, jac):
     """The planner's model: ``jac="first"`` takes one mjd_transitionFD at the first substep
-    held over the env step (4x cheaper; the offline closed loops); ``"full"`` chains all four
-    (the value fit and the online planners: 16 of 20 full episodes on seeds 0-19 against 13
-    of 20 with "first")."""
+    held over the env step (4x cheaper; the offline closed loops and the online fast planner);
+    ``"full"`` chains all four (the value fit and the online start planner: 16 of 20 full
+    episodes on seeds 0-19 against 13 of 20 with "first" in both online planners)."""
     m = euler_mjmodel()
     return ihmpc.mujoco.model(m, SUBSTEPS, cost=ihmpc.mujoco.cost(m, terms), centered=False,
                               jacobians="first" if jac == "first" else "chained")
@@ -421,11 +422,11 @@ def write_json_atomic(path, obj):
 class Controller:
     """One episode's planners and the preset's switching rule."""
 
-    def __init__(self, preset, model, value, cycle_states):
+    def __init__(self, preset, model, fast_model, value, cycle_states):
         p = PRESETS[preset]
         self.switch = p["switch"]
         self.robust = planner(model, value, *p["robust"])
-        self.fast = planner(model, value, *p["fast"]) if p["fast"] else None
+        self.fast = planner(fast_model, value, *p["fast"]) if p["fast"] else None
         self.value, self.S = value, cycle_states
         self.W = np.array(SWITCH["deviation_weights"])
         self.mode, self.fast_steps = "robust", 0
@@ -450,9 +451,9 @@ class Controller:
         return self.fast if self.mode == "fast" else self.robust
 
 
-def run_episode(env, seed, preset, model, value, cycle_states):
+def run_episode(env, seed, preset, model, fast_model, value, cycle_states):
     env.reset(seed=seed)
-    ctl = Controller(preset, model, value, cycle_states)
+    ctl = Controller(preset, model, fast_model, value, cycle_states)
     xs, us, times = [state_of(env)], [], []
     ret, term, resets = 0.0, False, 0
     for k in range(STEPS):
@@ -624,11 +625,12 @@ def main(argv=None):
         f"average cost {cyc.average_cost:.4f}; value fit {info['seconds']['value_fit']:.1f} s")
 
     # ---- online stage: the real Hopper-v5 (RK4), planner model as above.
-    model = fit_model   # the planners step the same model (chained Jacobians)
+    model = fit_model   # the start planner steps the same model (chained Jacobians)
+    fast_model = make_model(ONLINE_TERMS, "first")   # the fast planner: first-step Jacobians
     env = gym.make(ENV_ID)
     episodes, t_online = [], time.perf_counter()
     for e in range(a.episodes):
-        r = run_episode(env, a.seed + e, a.preset, model, value, cyc.states)
+        r = run_episode(env, a.seed + e, a.preset, model, fast_model, value, cyc.states)
         episodes.append(r)
         log(f"[episode {e}] seed {r['seed']}: return {r['ret']:.1f}, {r['steps']} steps"
             f"{' (terminated)' if r['terminated'] else ''}, {r['speed']:.3f} m/s, plan median "
@@ -675,7 +677,9 @@ def main(argv=None):
             second_order=False, control_bounds=BOUNDS, replan_guard=REPLAN_GUARD,
             planner_model=dict(xml=gym.make(ENV_ID).unwrapped.fullpath, integrator="Euler",
                                timestep=0.008 / SUBSTEPS, substeps=SUBSTEPS,
-                               jacobians="chained mjd_transitionFD of every substep",
+                               jacobians=dict(
+                                   robust_planner="chained mjd_transitionFD of every substep",
+                                   fast_planner="one mjd_transitionFD per step: A^4, sum A^j B"),
                                offline_closed_loop_jacobians="one mjd_transitionFD per step: A^4, sum A^j B",
                                value_fit_jacobians="chained mjd_transitionFD of every substep"),
             value_fit=dict(invariant=[0], least_squares=True),
