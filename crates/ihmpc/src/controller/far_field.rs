@@ -16,8 +16,9 @@
 //!    `c`, closed by the terminal model where the run ends), kept only if the run ended within
 //!    [`FarFieldOptions::end_radius`] of the cycle ([`closed_loop_value`]);
 //! 3. per point, the least-squares coefficients for what the quadratic model leaves
-//!    unexplained, pooled over a window of neighbouring phases, `beta(i)` floored at zero
-//!    ([`fit_coefficients`]);
+//!    unexplained, from the samples whose nearest point is `i` (and those of
+//!    [`FarFieldOptions::window`] neighbouring phases on each side, none by default),
+//!    `beta(i)` floored at zero ([`fit_coefficients`]);
 //!
 //! repeated for [`FarFieldOptions::rounds`] rounds, each with the previous round's terminal
 //! cost. Near the cycle the term is of third and fourth order in `dx`: the value, gradient and Hessian
@@ -35,13 +36,16 @@ use crate::value::{ValueModel, half_metric};
 pub struct FarFieldOptions {
     /// Distances `r` of the starts from their cycle point in the metric `W` (`s = r^2 / 2`).
     pub radii: Vec<f64>,
-    /// Starts per cycle point and distance.
+    /// Starts per cycle point and distance (12 by default: with fewer the per-phase fits are
+    /// noisy and the rounds do not settle on the 2D problem).
     pub directions: usize,
     /// Closed-loop steps from each start.
     pub steps: usize,
     /// Fitting rounds.
     pub rounds: usize,
-    /// Neighbouring phases on each side pooled into a point's coefficient.
+    /// Neighbouring phases on each side pooled into a point's coefficient (0: each phase on
+    /// its own samples, the default; on the 2D problem pooling even one phase on each side
+    /// loses 3.7 points of agreement, docs/point2d.md).
     pub window: usize,
     /// Seed of the directions (SplitMix64).
     pub seed: u64,
