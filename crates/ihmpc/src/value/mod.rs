@@ -902,7 +902,7 @@ where
 /// Quadratic models by least-squares minimisation of the backward-step mismatch (§VI-B):
 /// `min sum_i |Psi(i)|^2` over all `V~x(i), V~xx(i)`, by Levenberg-Marquardt. Each mismatch
 /// couples only models `i` and `i+1`, so the Gauss-Newton matrix is cyclic block-tridiagonal and
-/// is solved by the ring's cyclic block Cholesky ([`solve_cyclic`]). The Jacobian of `B` with respect to the successor's
+/// is solved by the ring's cyclic block Cholesky (`solve_cyclic`). The Jacobian of `B` with respect to the successor's
 /// model is taken by central differences. Starts from `init` (typically the result of
 /// [`backward_integration`]) or from zero models.
 pub fn least_squares<D, C, X: Dim, U: Dim>(

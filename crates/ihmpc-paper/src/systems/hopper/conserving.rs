@@ -260,7 +260,7 @@ impl Chain {
 
     /// The smooth part of one substep of length `h`, symplectic Euler in momentum form: the
     /// momenta kicked by `h dP/dt` at the start configuration and the kicked momenta (implicit
-    /// in the two hinge momenta, [`Chain::kick`]), with the linear invariants advanced by their
+    /// in the two hinge momenta, `Chain::kick`), with the linear invariants advanced by their
     /// exact solutions (`P_X` and `L` unchanged, `P_Z` by `-m g h`); then the configuration
     /// drifted by `h` with the kicked velocities `M(Q)^-1 P_f`.
     pub fn kick_drift<D: Real>(&self, y: &Phase<D>, u: &[D; 2], h: f64) -> Drift<D> {
