@@ -541,8 +541,7 @@ fn polish(gait: &hopper::GaitStage, rounds: usize) -> anyhow::Result<()> {
                 let f = h.step(&next.states[i], &next.controls[i]);
                 next.residuals[i] = next.successor(i) - f;
             }
-            next.average_cost = next.costs.iter().sum::<f64>() / n as f64;
-            next.max_dynamics_residual = next.residuals.iter().map(|r| r.norm()).fold(0.0, f64::max);
+            next.summarise();
             println!(
                 "round {round} alpha {alpha}: max |k| {kmax:.3e}, average cost {:.5} -> {:.5}, speed {:.4} m/s, closure {closure:.1e}, residual {:.1e}",
                 cycle.average_cost,

@@ -35,7 +35,7 @@ fn main() -> anyhow::Result<()> {
         steps: list("STEPS", &d.steps.to_string())?[0],
         seed: list("SEED", &d.seed.to_string())?[0],
         cubic: std::env::var("CUBIC").map_or(d.cubic, |v| v != "0"),
-        ..d.clone()
+        ..d
     };
     let config = Point2dConfig {
         progress: false,

@@ -330,8 +330,9 @@ where
         ring::successor(&self.states, &self.shift, i)
     }
 
-    /// Recompute `average_cost` and `max_dynamics_residual` from the per-point data.
-    pub(crate) fn summarise(&mut self) {
+    /// Recompute `average_cost` and `max_dynamics_residual` from the per-point data (`costs`,
+    /// `residuals`), after a caller changed them.
+    pub fn summarise(&mut self) {
         let n = self.costs.len().max(1) as f64;
         self.average_cost = self.costs.iter().sum::<f64>() / n;
         self.max_dynamics_residual = self.residuals.iter().map(|r| r.norm()).fold(0.0, f64::max);
