@@ -32,8 +32,9 @@ Choosing a stride. A stride is a pair of steps (i, j), 20 <= j - i < 90,
 whose states best repeat (rootx ignored, velocities weighted 0.1); it is not cut at
 touchdowns: in these runs both ends fall late in the push-off or just after lift-off. Stage
 2 takes the best pair. Stage 4 walks the ranking, skips pairs within 3 steps of one already
-tried, and takes the first that closes (residual < 1e-8) with |pitch| < 0.12: here 405..453
-and 400..449 do not close, 548..616 does. If none of 8 closes, the
+tried, and takes the first that closes (residual < 1e-8) with |pitch| < 0.12 and travels at
+half the run's mean speed or more (a stride that closes by hopping in place is refused): here
+405..453 and 400..449 do not close, 548..616 does. If none of 8 closes, the
 smallest residual is used, with a warning.
 
 Guard. When a plan reports ``stop == "no_descent"`` or a regularisation mu > 1e4 (a plan
@@ -96,7 +97,7 @@ STEPS = 1000                   # env steps per episode (Hopper-v5's time limit)
 SUBSTEPS = 4                   # Euler substeps of 2 ms per 8 ms env step (the env's frame_skip)
 BOUNDS = ([-1.0] * 3, [1.0] * 3)
 OFFLINE_SEED = 0               # the reset the offline stage starts from (not --seed)
-CACHE_VERSION = 1              # bump when the offline recipe changes
+CACHE_VERSION = 2              # bump when the offline recipe changes
 
 
 def cost_terms(v, wy):
@@ -138,7 +139,7 @@ OFFLINE = dict(
                closure="rootx shift optimised", bounds=BOUNDS),
     ihmpc=dict(horizon=10, max_iterations=2, terminal_hessian_scale=1.0, steps=STEPS),
     stride=dict(first_step=20, min_len=20, max_len=90, same_within=3, max_tries=8,
-                accept_residual=1e-8, accept_max_angle=0.12),
+                accept_residual=1e-8, accept_max_angle=0.12, accept_min_speed_ratio=0.5),
     shooting=dict(iterations=60, mu=1e-3, trials=12, tolerance=1e-10,
                   state_scales=[0.3, 0.1, 0.5, 0.5, 0.5, 1, 1, 1, 1, 1, 1]),
 )
@@ -361,9 +362,11 @@ def offline_stage():
         f"{(xs[-1, 0] - xs[0, 0]) / (len(us) * 0.008):.3f} m/s, {secs['ihmpc_run']:.1f} s")
 
     # 4. exact closure of one stride of that run ("Choosing a stride" in the docstring):
-    # candidates by recurrence, near-duplicates skipped, the first that closes upright wins.
+    # candidates by recurrence, near-duplicates skipped, the first that closes upright and
+    # travelling wins.
     t = time.perf_counter()
     s, h, tried, best = OFFLINE["stride"], EulerHopper(), [], None
+    run_speed = (xs[-1, 0] - xs[0, 0]) / (len(us) * 0.008)
     for _, i, j in ranked_strides(xs, len(us)):
         if len(tried) >= s["max_tries"]:
             break
@@ -372,14 +375,17 @@ def offline_stage():
             continue
         ring, U, res = close_stride(h, xs[i], us[i:j])
         tried.append((i, j, res))
-        ok = res < s["accept_residual"] and np.abs(ring[:, 2]).max() < s["accept_max_angle"]
-        if ok or best is None or res < best[3]:
-            best = (i, j, ring, res, U)
+        travels = (ring[-1, 0] - ring[0, 0]) / (len(U) * 0.008) >= s["accept_min_speed_ratio"] * run_speed
+        ok = res < s["accept_residual"] and np.abs(ring[:, 2]).max() < s["accept_max_angle"] and travels
+        # fallback: the smallest residual among the travelling strides, else among all
+        if ok or best is None or (not travels, res) < (not best[5], best[3]):
+            best = (i, j, ring, res, U, travels)
         if ok:
             break
-    i, j, ring, res, U = best
-    if res >= s["accept_residual"]:
-        log(f"WARNING: no stride closed exactly; using {i}..{j} (residual {res:.1e})")
+    i, j, ring, res, U, travels = best
+    if not ok:
+        log(f"WARNING: no stride closed exactly, upright and travelling; using {i}..{j} "
+            f"(residual {res:.1e}, {'travelling' if travels else 'in place'})")
     shift = np.zeros(12)
     shift[0] = ring[-1, 0] - ring[0, 0]
     out["cycle_states"], out["cycle_controls"], out["cycle_shift"] = ring[:-1], U, shift
