@@ -382,6 +382,9 @@ def offline_stage():
             best = (i, j, ring, res, U, travels)
         if ok:
             break
+    if best is None:
+        raise RuntimeError(f"offline stage 4: the IHMPC run of stage 3 lasted {len(us)} steps, "
+                           f"too short for a stride of {s['min_len']} steps or more")
     i, j, ring, res, U, travels = best
     if not ok:
         log(f"WARNING: no stride closed exactly, upright and travelling; using {i}..{j} "
@@ -613,7 +616,11 @@ def main(argv=None):
         info["loaded_from"] = a.offline
         log(f"[offline] loaded {a.offline} (computed in {sum(info['seconds'].values()):.0f} s)")
     else:
-        arrays, info = offline_stage()
+        try:
+            arrays, info = offline_stage()
+        except RuntimeError as e:  # a recipe that finds no cycle: say so, write nothing
+            print(f"{os.path.basename(sys.argv[0])}: error: {e}", file=sys.stderr)
+            sys.exit(1)
         if a.offline:
             save_npz_atomic(a.offline, recipe=offline_recipe(), info=json.dumps(info), **arrays)
             log(f"[offline] saved {a.offline}")
