@@ -34,8 +34,9 @@ touchdowns: in these runs both ends fall late in the push-off or just after lift
 2 takes the best pair. Stage 4 walks the ranking, skips pairs within 3 steps of one already
 tried, and takes the first that closes (residual < 1e-8) with |pitch| < 0.12 and travels at
 half the run's mean speed or more (a stride that closes by hopping in place is refused): here
-405..453 and 400..449 do not close, 548..616 does. If none of 8 closes, the
-smallest residual is used, with a warning.
+405..453 and 400..449 do not close, 548..616 does. If none of 8 qualifies, the smallest
+residual among the travelling strides (else among all) is used, with a warning; a stage-3 run
+too short for any stride is an error.
 
 Guard. When a plan reports ``stop == "no_descent"`` or a regularisation mu > 1e4 (a plan
 that found no descent), the planner is ``reset()`` and plans again, from the cold starts;
