@@ -95,6 +95,7 @@ import ihmpc.mujoco  # noqa: E402
 
 ENV_ID = "Hopper-v5"
 STEPS = 1000                   # env steps per episode (Hopper-v5's time limit)
+DT = 0.008                     # the env step (s)
 SUBSTEPS = 4                   # Euler substeps of 2 ms per 8 ms env step (the env's frame_skip)
 BOUNDS = ([-1.0] * 3, [1.0] * 3)
 OFFLINE_SEED = 0               # the reset the offline stage starts from (not --seed)
@@ -155,7 +156,7 @@ def log(msg):
 def euler_mjmodel():
     m = mujoco.MjModel.from_xml_path(gym.make(ENV_ID).unwrapped.fullpath)
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    m.opt.timestep = 0.008 / SUBSTEPS
+    m.opt.timestep = DT / SUBSTEPS
     return m
 
 
@@ -191,9 +192,15 @@ def as_cycle(model, states, controls, shift):
                                 bounds=BOUNDS, lambdas=[1e10], max_iterations=1)
 
 
+def travel_speed(xs):
+    """Mean forward speed (m/s) of consecutive env-step states ``xs``: rootx travelled over
+    the time of ``len(xs) - 1`` steps."""
+    return float((xs[-1][0] - xs[0][0]) / ((len(xs) - 1) * DT))
+
+
 def cycle_summary(states, shift, cyc):
     n = len(states)
-    return dict(steps=n, shift=float(shift[0]), speed=float(shift[0] / (n * 0.008)),
+    return dict(steps=n, shift=float(shift[0]), speed=float(shift[0] / (n * DT)),
                 max_dynamics_residual=float(cyc.max_dynamics_residual),
                 average_cost=float(cyc.average_cost))
 
@@ -330,7 +337,7 @@ def offline_stage():
     out["mpc_xs"], out["mpc_us"] = xs, us
     secs["mpc"] = time.perf_counter() - t
     log(f"[offline 1/4] plain MPC h{c['horizon']}: {len(us)} steps, "
-        f"{(xs[-1, 0] - xs[0, 0]) / (len(us) * 0.008):.3f} m/s, {secs['mpc']:.1f} s")
+        f"{travel_speed(xs):.3f} m/s, {secs['mpc']:.1f} s")
 
     # 2. optimize_cycle on the best-recurring stride of that run (338..398 here).
     t = time.perf_counter()
@@ -360,14 +367,14 @@ def offline_stage():
     out["ih_xs"], out["ih_us"] = xs, us
     secs["ihmpc_run"] = time.perf_counter() - t
     log(f"[offline 3/4] IHMPC h{c['horizon']} on the Euler plant: {len(us)} steps, "
-        f"{(xs[-1, 0] - xs[0, 0]) / (len(us) * 0.008):.3f} m/s, {secs['ihmpc_run']:.1f} s")
+        f"{travel_speed(xs):.3f} m/s, {secs['ihmpc_run']:.1f} s")
 
     # 4. exact closure of one stride of that run ("Choosing a stride" in the docstring):
     # candidates by recurrence, near-duplicates skipped, the first that closes upright and
     # travelling wins.
     t = time.perf_counter()
     s, h, tried, best = OFFLINE["stride"], EulerHopper(), [], None
-    run_speed = (xs[-1, 0] - xs[0, 0]) / (len(us) * 0.008)
+    run_speed = travel_speed(xs)
     for _, i, j in ranked_strides(xs, len(us)):
         if len(tried) >= s["max_tries"]:
             break
@@ -376,7 +383,7 @@ def offline_stage():
             continue
         ring, U, res = close_stride(h, xs[i], us[i:j])
         tried.append((i, j, res))
-        travels = (ring[-1, 0] - ring[0, 0]) / (len(U) * 0.008) >= s["accept_min_speed_ratio"] * run_speed
+        travels = travel_speed(ring) >= s["accept_min_speed_ratio"] * run_speed
         ok = res < s["accept_residual"] and np.abs(ring[:, 2]).max() < s["accept_max_angle"] and travels
         # fallback: the smallest residual among the travelling strides, else among all
         if ok or best is None or (not travels, res) < (not best[5], best[3]):
@@ -398,7 +405,7 @@ def offline_stage():
                            tried=[dict(stride=[a, b], residual=r) for a, b, r in tried])
     log(f"[offline 4/4] shooting closure of steps {i}..{j} (tried "
         f"{', '.join(f'{a}..{b}' for a, b, _ in tried)}): residual {res:.1e}, "
-        f"{shift[0] / (len(U) * 0.008):.3f} m/s, {secs['closure']:.1f} s")
+        f"{travel_speed(ring):.3f} m/s, {secs['closure']:.1f} s")
     info["seconds"] = secs
     return out, info
 
@@ -690,7 +697,7 @@ def main(argv=None):
             switch=p["switch"], switch_rule=SWITCH if p["switch"] else None,
             second_order=False, control_bounds=BOUNDS, replan_guard=REPLAN_GUARD,
             planner_model=dict(xml=gym.make(ENV_ID).unwrapped.fullpath, integrator="Euler",
-                               timestep=0.008 / SUBSTEPS, substeps=SUBSTEPS,
+                               timestep=DT / SUBSTEPS, substeps=SUBSTEPS,
                                jacobians=dict(
                                    robust_planner="chained mjd_transitionFD of every substep",
                                    fast_planner="one mjd_transitionFD per step: A^4, sum A^j B"),
