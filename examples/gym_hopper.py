@@ -19,28 +19,41 @@ hopper.xml, read from ``gym.make("Hopper-v5").unwrapped.fullpath``):
                  338..398), inverse-dynamics bounds [-1, 1], lambdas 1e4..1e10: not a true
                  cycle (residual 0.14), but its value makes a usable terminal cost for
   offline 3      IHMPC (horizon 10) on the same Euler plant, up to 1000 steps (724);
-  offline 4      one stride of that run closed exactly by damped Gauss-Newton single
-                 shooting (residual 1e-12; steps 548..616, 68 steps, 1.69 m/s) is the
-                 cycle; ``fit_value`` fits its value models for the online cost.
+  offline 4      strides of that run closed by damped Gauss-Newton single shooting; the
+                 fastest that closes to a residual below 0.03, upright and travelling, is
+                 the cycle (steps 413..466, 53 steps, 2.02 m/s, residual 0.028: nearly
+                 closed; 548..616 closes exactly, residual 1e-12, at 1.69 m/s);
+                 ``fit_value`` fits its value models for the online cost.
   online         per episode, from ``env.reset(seed=S+i)``, up to 1000 steps of the real
                  (RK4) env, every action from ``planner.plan(x)`` then ``planner.action(x)``.
                  Preset "adaptive": IHMPC h30 (terminal Hessians x10) at the start and
-                 whenever far from the cycle (2 DDP iterations per plan), IHMPC h10 (x100,
-                 1 iteration per plan, as the paper's) when near it after step 250.
+                 whenever far from the cycle (2 DDP iterations per plan, two plans per
+                 step), IHMPC h10 (x100, 1 iteration per plan, as the paper's) when near it
+                 after step 250.
 
 Choosing a stride. A stride is a pair of steps (i, j), 20 <= j - i < 90,
 whose states best repeat (rootx ignored, velocities weighted 0.1); it is not cut at
 touchdowns: in these runs both ends fall late in the push-off or just after lift-off. Stage
 2 takes the best pair. Stage 4 walks the ranking, skips pairs within 3 steps of one already
-tried, and takes the first that closes (residual < 1e-8) with |pitch| < 0.12 and travels at
-half the run's mean speed or more (a stride that closes by hopping in place is refused): here
-405..453 and 400..449 do not close, 548..616 does. If none of 8 qualifies, the smallest
-residual among the travelling strides (else among all) is used, with a warning; a stage-3 run
-too short for any stride is an error.
+tried, closes the first 10 and takes the fastest that closes to a residual below 0.03 with
+|pitch| < 0.12 and travels at half the run's mean speed or more (a stride that closes by
+hopping in place is refused): here 548..616 closes exactly (1.69 m/s) and 413..466 to 0.028
+(2.02 m/s); 405..453 closes to 0.0034 but pitches to 0.128 rad, 405..457 stops at 0.032
+(2.08 m/s), the others at 0.066-0.17. The return pays for speed, and the value models of the
+nearly closed stride serve as well as those of an exact one (docs/python.md has both). If
+none of the 10 qualifies, the smallest residual among the travelling strides (else among all)
+is used, with a warning; a stage-3 run too short for any stride is an error.
 
-Guard. When a plan reports ``stop == "no_descent"`` or a regularisation mu > 1e4 (a plan
-that found no descent), the planner is ``reset()`` and plans again, from the cold starts;
-the re-plan's time counts in the step's plan time.
+Two plans. The start planner (horizon 30) plans twice at every step: warm-started from its
+previous plan, and restarted from its cold starts (a second planner with
+``restart_every_step=True``); the action is the one of the plan with the lower cost. A warm
+start can hold a plan in a poor local optimum after a landing goes wrong, and the restarted
+plan gets out of it. The fast planner plans once per step.
+
+Guard (the fast planner and the offline closed loops). When a plan reports
+``stop == "no_descent"`` or a regularisation mu > 1e4 (a plan that found no descent), the
+planner is ``reset()`` and plans again, from the cold starts; the re-plan's time counts in
+the step's plan time.
 
 Command:
 
@@ -49,31 +62,27 @@ Command:
 
 Measured and written to the JSON: every episode's return, termination and length; the mean
 forward speed (x displacement / simulated time); the wall-clock time of each control step
-(``plan`` + ``action``, and the second ``plan`` when the guard re-plans) as median
-and maximum; the real-time factor of the online stage (simulated seconds / wall seconds,
-planning, env stepping and bookkeeping, without the GIF); the offline stage's timings and
-cycle; every setting and the package versions. A GIF of episode 0 is rendered afterwards
-from the recorded states, outside every timed interval.
+(``plan`` + ``action``: both plans on the start planner, and the second ``plan`` when the
+guard re-plans) as median and maximum; the real-time factor of the online stage (simulated
+seconds / wall seconds, planning, env stepping and bookkeeping, without the GIF); the offline
+stage's timings and cycle; every setting and the package versions. A GIF of episode 0 is
+rendered afterwards from the recorded states, outside every timed interval.
 
 Measured (one 2-core machine, mujoco 4.1.0, gymnasium 1.4.0; the command above): the offline
-stage takes 23-55 s (plain MPC 12-28 s, optimize_cycle 7-18 s, the IHMPC run 3-7 s, the
-shooting 1 s, depending on the load) and gives the same arrays on every run: plain MPC falls
+stage takes 24-41 s (plain MPC 12-20 s, optimize_cycle 7-12 s, the IHMPC run 3-5 s, the
+shooting 2-4 s, depending on the load) and gives the same arrays on every run: plain MPC falls
 after 504 steps; the first cycle (steps 338..398) keeps a residual of 0.14 at 2.34 m/s; the
-IHMPC run lasts 724 steps; the closed stride is 548..616, 68 steps, shift 0.921 m,
-1.693 m/s, residual 1.2e-12. With the "adaptive" preset on seeds 0-9: 10/10 episodes of
-1000 steps, returns 2594-2644, mean return 2619.2, mean forward speed 1.62 m/s; plan time
-median 1.7 ms, max 38.3 ms; real-time factor 1.07. On seeds 10-19 (``--seed 10``): 5/10
-full episodes (seeds 14, 15 and 17 fall after 321, 196 and 484 steps during the start on the
-horizon-30 planner, seeds 11 and 19 after 792 and 805, after 64% and 40% of their steps on
-the fast planner), mean return 2021.5, plan median 2.1 ms. On seeds 20-39: 11/20. Seeds 0-9
-all running 1000 steps is the luck of those seeds: over seeds 0-39, 26 of 40 episodes run
-1000 steps, against 28 of 40 with the fast planner on chained Jacobians too (plan median 4.5
-against 2.2 ms, the two runs of seeds 20-39 side by side), and 16 of 20 on seeds 0-19 with 2
-iterations on the fast planner (7.6 against 3.9 ms with one, back to back on seeds 0-1).
-With the first substep's Jacobians in both online planners (2 iterations on the fast one):
-13 of 20 on seeds 0-19. A mean return of 3000 (TD3's 3,564 after a million training steps)
-is not reached: the cycle hops at 1.69 m/s, so a full episode scores about 2,650, and a fall
-costs the rest of the episode.
+IHMPC run lasts 724 steps; the cycle is 413..466, 53 steps, shift 0.855 m, 2.018 m/s,
+shooting residual 0.028. With the "adaptive" preset on seeds 0-9: 10/10 episodes of 1000
+steps, returns 2883-2949, mean return 2928.9, mean forward speed 1.93 m/s; plan time median
+1.5 ms, max 56.4 ms; real-time factor 0.74. On seeds 10-19 (``--seed 10``): 10/10, mean
+return 2939.5; on seeds 20-39 19/20 (seed 31 falls after 356 steps, on the start planner).
+With one plan per step on the start planner the same cycle gives 6/10 on seeds 0-9, and the
+exact 1.69 m/s cycle of 548..616 (the previous recipe) 10/10 and 5/10 on seeds 0-9 and 10-19
+(mean 2619.2 and 2021.5), 9/10 and 8/10 with two plans. A mean
+return of 3000 (TD3's 3,564 after a million training steps) is not reached: a full episode
+scores about 1000 plus 1000 times its mean speed, the cycle hops at 2.02 m/s, and the faster
+cycles found fall more often (docs/python.md).
 """
 from __future__ import annotations
 
@@ -99,7 +108,7 @@ DT = 0.008                     # the env step (s)
 SUBSTEPS = 4                   # Euler substeps of 2 ms per 8 ms env step (the env's frame_skip)
 BOUNDS = ([-1.0] * 3, [1.0] * 3)
 OFFLINE_SEED = 0               # the reset the offline stage starts from (not --seed)
-CACHE_VERSION = 2              # bump when the offline recipe changes
+CACHE_VERSION = 3              # bump when the offline recipe changes
 
 
 def cost_terms(v, wy):
@@ -122,7 +131,7 @@ def cost_terms(v, wy):
 
 
 OFFLINE_TERMS = cost_terms(v=1.5, wy=20.0)   # finding the cycle (stages 1-4)
-ONLINE_TERMS = cost_terms(v=1.7, wy=50.0)    # the value fit and the online planners
+ONLINE_TERMS = cost_terms(v=2.1, wy=50.0)    # the value fit and the online planners
 
 PRESETS = {
     # planners as (horizon, DDP iterations per plan, terminal_hessian_scale)
@@ -140,8 +149,8 @@ OFFLINE = dict(
     cycle=dict(lambdas=[1e4, 1e6, 1e8, 1e10], max_iterations=100, max_seconds=150.0,
                closure="rootx shift optimised", bounds=BOUNDS),
     ihmpc=dict(horizon=10, max_iterations=2, terminal_hessian_scale=1.0, steps=STEPS),
-    stride=dict(first_step=20, min_len=20, max_len=90, same_within=3, max_tries=8,
-                accept_residual=1e-8, accept_max_angle=0.12, accept_min_speed_ratio=0.5),
+    stride=dict(first_step=20, min_len=20, max_len=90, same_within=3, tries=10,
+                accept_residual=0.03, accept_max_angle=0.12, accept_min_speed_ratio=0.5),
     shooting=dict(iterations=60, mu=1e-3, trials=12, tolerance=1e-10,
                   state_scales=[0.3, 0.1, 0.5, 0.5, 0.5, 1, 1, 1, 1, 1, 1]),
 )
@@ -207,16 +216,21 @@ def cycle_summary(states, shift, cyc):
 
 # -------------------------------------------------------------------------------- control
 
-def planner(model, value, horizon, iterations, hscale, terminal="value"):
+def planner(model, value, horizon, iterations, hscale, terminal="value", restart=False):
     return ihmpc.IhmpcPlanner(model, value, horizon=horizon, max_iterations=iterations,
                               bounds=BOUNDS, terminal=terminal, terminal_hessian_scale=hscale,
-                              second_order=False)
+                              second_order=False, restart_every_step=restart)
 
 
-def control(pl, x):
-    """plan(x) then action(x). Guard: a plan that found no descent (or ended with a large
+def control(pl, x, cold=None):
+    """plan(x) then action(x). With ``cold`` (the same planner restarted at every step): both
+    plan, and the action is the one of the plan with the lower cost ("Two plans" in the
+    docstring). Else the guard: a plan that found no descent (or ended with a large
     regularisation mu) is replaced by one from the planner's cold starts after reset().
-    Returns (action, whether the guard re-planned)."""
+    Returns (action, whether the guard re-planned or the cold plan was taken)."""
+    if cold is not None:
+        warm, fresh = pl.plan(x), cold.plan(x)
+        return (cold.action(x), True) if fresh["cost"] < warm["cost"] else (pl.action(x), False)
     st = pl.plan(x)
     fired = st["mu"] > REPLAN_GUARD["mu_above"] or st["stop"] == REPLAN_GUARD["stop"]
     if fired:
@@ -369,33 +383,34 @@ def offline_stage():
     log(f"[offline 3/4] IHMPC h{c['horizon']} on the Euler plant: {len(us)} steps, "
         f"{travel_speed(xs):.3f} m/s, {secs['ihmpc_run']:.1f} s")
 
-    # 4. exact closure of one stride of that run ("Choosing a stride" in the docstring):
-    # candidates by recurrence, near-duplicates skipped, the first that closes upright and
-    # travelling wins.
+    # 4. shooting closure of strides of that run ("Choosing a stride" in the docstring):
+    # candidates by recurrence, near-duplicates skipped; of those that close (to the
+    # accepted residual) upright and travelling, the fastest wins.
     t = time.perf_counter()
-    s, h, tried, best = OFFLINE["stride"], EulerHopper(), [], None
+    s, h, tried, best, fallback = OFFLINE["stride"], EulerHopper(), [], None, None
     run_speed = travel_speed(xs)
     for _, i, j in ranked_strides(xs, len(us)):
-        if len(tried) >= s["max_tries"]:
+        if len(tried) >= s["tries"]:
             break
         if any(abs(i - a) <= s["same_within"] and abs(j - b) <= s["same_within"]
                for a, b, _ in tried):
             continue
         ring, U, res = close_stride(h, xs[i], us[i:j])
         tried.append((i, j, res))
-        travels = travel_speed(ring) >= s["accept_min_speed_ratio"] * run_speed
+        speed = travel_speed(ring)
+        travels = speed >= s["accept_min_speed_ratio"] * run_speed
         ok = res < s["accept_residual"] and np.abs(ring[:, 2]).max() < s["accept_max_angle"] and travels
+        if ok and (best is None or speed > best[6]):
+            best = (i, j, ring, res, U, travels, speed)
         # fallback: the smallest residual among the travelling strides, else among all
-        if ok or best is None or (not travels, res) < (not best[5], best[3]):
-            best = (i, j, ring, res, U, travels)
-        if ok:
-            break
-    if best is None:
+        if fallback is None or (not travels, res) < (not fallback[5], fallback[3]):
+            fallback = (i, j, ring, res, U, travels, speed)
+    if fallback is None:
         raise RuntimeError(f"offline stage 4: the IHMPC run of stage 3 lasted {len(us)} steps, "
                            f"too short for a stride of {s['min_len']} steps or more")
-    i, j, ring, res, U, travels = best
-    if not ok:
-        log(f"WARNING: no stride closed exactly, upright and travelling; using {i}..{j} "
+    i, j, ring, res, U, travels, _ = best or fallback
+    if best is None:
+        log(f"WARNING: no stride closed upright and travelling; using {i}..{j} "
             f"(residual {res:.1e}, {'travelling' if travels else 'in place'})")
     shift = np.zeros(12)
     shift[0] = ring[-1, 0] - ring[0, 0]
@@ -443,6 +458,7 @@ class Controller:
         p = PRESETS[preset]
         self.switch = p["switch"]
         self.robust = planner(model, value, *p["robust"])
+        self.cold = planner(model, value, *p["robust"], restart=True)   # its second plan
         self.fast = planner(fast_model, value, *p["fast"]) if p["fast"] else None
         self.value, self.S = value, cycle_states
         self.W = np.array(SWITCH["deviation_weights"])
@@ -472,14 +488,16 @@ def run_episode(env, seed, preset, model, fast_model, value, cycle_states):
     env.reset(seed=seed)
     ctl = Controller(preset, model, fast_model, value, cycle_states)
     xs, us, times = [state_of(env)], [], []
-    ret, term, resets = 0.0, False, 0
+    ret, term, resets, cold = 0.0, False, 0, 0
     for k in range(STEPS):
         x = xs[-1]
         pl = ctl.choose(k, x)
+        two = pl is ctl.robust
         t = time.perf_counter()
-        u, fired = control(pl, x)
+        u, flag = control(pl, x, ctl.cold if two else None)
         times.append(time.perf_counter() - t)
-        resets += fired
+        cold += flag and two
+        resets += flag and not two
         _, r, term, trunc, _ = env.step(u)
         ret += float(r)
         xs.append(state_of(env))
@@ -489,7 +507,7 @@ def run_episode(env, seed, preset, model, fast_model, value, cycle_states):
     n = len(us)
     return dict(seed=seed, ret=ret, terminated=bool(term), steps=n,
                 speed=float((xs[-1][0] - xs[0][0]) / (n * env.unwrapped.dt)),
-                resets=resets, fast_fraction=ctl.fast_steps / n,
+                resets=resets, cold_plans=cold, fast_fraction=ctl.fast_steps / n,
                 times=times, xs=np.array(xs), us=np.array(us))
 
 
@@ -656,7 +674,8 @@ def main(argv=None):
         log(f"[episode {e}] seed {r['seed']}: return {r['ret']:.1f}, {r['steps']} steps"
             f"{' (terminated)' if r['terminated'] else ''}, {r['speed']:.3f} m/s, plan median "
             f"{1e3 * np.median(r['times']):.1f} ms, max {1e3 * max(r['times']):.1f} ms, "
-            f"fast {r['fast_fraction']:.2f}, resets {r['resets']}")
+            f"fast {r['fast_fraction']:.2f}, cold plans taken {r['cold_plans']}, "
+            f"resets {r['resets']}")
     wall = time.perf_counter() - t_online
     dt = env.unwrapped.dt
     times = np.concatenate([r["times"] for r in episodes])
@@ -681,6 +700,7 @@ def main(argv=None):
         plan_seconds_max=float(np.max(times)),
         real_time_factor=float(sim / wall),
         episodes=[dict(seed=r["seed"], forward_speed=r["speed"], resets=r["resets"],
+                       cold_plans=r["cold_plans"],
                        fast_fraction=r["fast_fraction"],
                        plan_seconds_median=float(np.median(r["times"])),
                        plan_seconds_max=float(np.max(r["times"]))) for r in episodes],
@@ -691,7 +711,8 @@ def main(argv=None):
         settings=dict(
             env=ENV_ID, episodes=a.episodes, seed=a.seed, steps=STEPS, preset=a.preset,
             robust_planner=dict(zip(("horizon", "max_iterations", "terminal_hessian_scale"),
-                                    p["robust"])),
+                                    p["robust"]),
+                                two_plans="warm-started and restarted, the lower cost's action"),
             fast_planner=(dict(zip(("horizon", "max_iterations", "terminal_hessian_scale"),
                                    p["fast"])) if p["fast"] else None),
             switch=p["switch"], switch_rule=SWITCH if p["switch"] else None,

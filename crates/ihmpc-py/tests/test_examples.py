@@ -1,6 +1,6 @@
 """The example `examples/gym_hopper.py` (IHMPC on gymnasium's Hopper-v5) runs end to end: its
 offline stage from nothing but the installed packages (plain MPC, a first cycle, IHMPC, the
-exact closure of one stride, the value fit), one episode of the real environment, and the
+shooting closure of strides, the value fit), one episode of the real environment, and the
 JSON it promises; bad arguments are refused by name before any work."""
 
 import json
@@ -57,6 +57,10 @@ def test_one_episode_of_hopper_v5_end_to_end(tmp_path):
     assert 1 <= o["episode_steps"][0] <= 1000
     assert o["returns"][0] > 0 and o["mean_forward_speed"] > 0
     assert 0 < o["plan_seconds_median"] <= o["plan_seconds_max"]
-    # The cycle is a true one: the shooting closure leaves no dynamics residual.
-    assert o["offline"]["cycle"]["max_dynamics_residual"] < 1e-6
-    assert o["offline"]["cycle"]["steps"] >= 20
+    # The cycle is the stride the recipe accepts: closed by the shooting to its accepted
+    # residual, and travelling.
+    stride = o["settings"]["offline"]["stride"]
+    assert o["offline"]["closure"]["shooting_residual"] < stride["accept_residual"]
+    assert o["offline"]["cycle"]["max_dynamics_residual"] < stride["accept_residual"]
+    assert o["offline"]["cycle"]["steps"] >= 20 and o["offline"]["cycle"]["speed"] > 1.0
+    assert 0 <= o["episodes"][0]["cold_plans"] <= o["episode_steps"][0]
