@@ -188,7 +188,8 @@ def make_model(terms, jac):
     """The planner's model: ``jac="first"`` takes one mjd_transitionFD at the first substep
     held over the env step (4x cheaper; the offline closed loops and the online fast planner);
     ``"full"`` chains all four (the value fit and the online start planner: 16 of 20 full
-    episodes on seeds 0-19 against 13 of 20 with "first" in both online planners)."""
+    episodes on seeds 0-19 against 13 of 20 with "first" in both online planners, measured on
+    the 1.69 m/s cycle with one plan per step)."""
     m = euler_mjmodel()
     return ihmpc.mujoco.model(m, SUBSTEPS, cost=ihmpc.mujoco.cost(m, terms), centered=False,
                               jacobians="first" if jac == "first" else "chained")
@@ -506,7 +507,7 @@ def run_episode(env, seed, preset, model, fast_model, value, cycle_states):
             break
     n = len(us)
     return dict(seed=seed, ret=ret, terminated=bool(term), steps=n,
-                speed=float((xs[-1][0] - xs[0][0]) / (n * env.unwrapped.dt)),
+                speed=travel_speed(xs),
                 resets=resets, cold_plans=cold, fast_fraction=ctl.fast_steps / n,
                 times=times, xs=np.array(xs), us=np.array(us))
 
