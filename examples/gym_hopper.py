@@ -22,14 +22,17 @@ hopper.xml, read from ``gym.make("Hopper-v5").unwrapped.fullpath``):
   offline 4      strides of that run closed by damped Gauss-Newton single shooting; the
                  fastest that closes to a residual below 0.03, upright and travelling, is
                  the cycle (steps 413..466, 53 steps, 2.02 m/s, residual 0.028: nearly
-                 closed; 548..616 closes exactly, residual 1e-12, at 1.69 m/s);
-                 ``fit_value`` fits its value models for the online cost.
+                 closed; 548..616 closes exactly, residual 1e-12, at 1.69 m/s); the
+                 fastest that closes below 0.1 is the fast planner's cycle (421..477, 56
+                 steps, 2.21 m/s, residual 0.081); ``fit_value`` fits the value models of
+                 both for the online cost.
   online         per episode, from ``env.reset(seed=S+i)``, up to 1000 steps of the real
                  (RK4) env, every action from ``planner.plan(x)`` then ``planner.action(x)``.
-                 Preset "adaptive": IHMPC h30 (terminal Hessians x10) at the start and
-                 whenever far from the cycle (2 DDP iterations per plan, two plans per
-                 step), IHMPC h10 (x100, 1 iteration per plan, as the paper's) when near it
-                 after step 250.
+                 Preset "adaptive": IHMPC h30 (terminal Hessians x10, 2 DDP iterations
+                 per plan) on the cycle's value at the start and whenever far from the
+                 fast cycle; IHMPC h16 (x100, 1 iteration per plan, as the paper's) on the
+                 fast cycle's value when within 0.2 of that cycle after step 250, back to
+                 h30 above 1.0; two plans per step on h30, one restarted plan on h16.
 
 Choosing a stride. A stride is a pair of steps (i, j), 20 <= j - i < 90,
 whose states best repeat (rootx ignored, velocities weighted 0.1); it is not cut at
@@ -39,16 +42,22 @@ tried, closes the first 10 and takes the fastest that closes to a residual below
 |pitch| < 0.12 and travels at half the run's mean speed or more (a stride that closes by
 hopping in place is refused): here 548..616 closes exactly (1.69 m/s) and 413..466 to 0.028
 (2.02 m/s); 405..453 closes to 0.0034 but pitches to 0.128 rad, 405..457 stops at 0.032
-(2.08 m/s), the others at 0.066-0.17. The return pays for speed, and the value models of the
-nearly closed stride serve as well as those of an exact one (docs/python.md has both). If
-none of the 10 qualifies, the smallest residual among the travelling strides (else among all)
-is used, with a warning; a stage-3 run too short for any stride is an error.
+(2.08 m/s), 421..477 at 0.081 (2.21 m/s), the others at 0.066-0.17. The return pays for
+speed, and the value models of the nearly closed stride serve as well as those of an exact
+one (docs/python.md has both). If none of the 10 qualifies, the smallest residual among the
+travelling strides (else among all) is used, with a warning; a stage-3 run too short for any
+stride is an error. The fast planner's cycle is the fastest of the 10, upright and
+travelling, that closes below 0.1 (if none is faster than the cycle, the cycle itself): a
+faster stride is harder to close, and near the cycle the short-horizon planner holds the
+hopper on the inexact 2.21 m/s stride, which the start planner does not (docs/python.md).
 
 Two plans. The start planner (horizon 30) plans twice at every step: warm-started from its
 previous plan, and restarted from its cold starts (a second planner with
 ``restart_every_step=True``); the action is the one of the plan with the lower cost. A warm
 start can hold a plan in a poor local optimum after a landing goes wrong, and the restarted
-plan gets out of it. The fast planner plans once per step.
+plan gets out of it. The fast planner plans once per step, restarted from its cold starts
+(``restart_every_step=True``): planning both there, the restarted plan had the lower cost at
+about 80% of the steps.
 
 Guard (the fast planner and the offline closed loops). When a plan reports
 ``stop == "no_descent"`` or a regularisation mu > 1e4 (a plan that found no descent), the
@@ -63,26 +72,36 @@ Command:
 Measured and written to the JSON: every episode's return, termination and length; the mean
 forward speed (x displacement / simulated time); the wall-clock time of each control step
 (``plan`` + ``action``: both plans on the start planner, and the second ``plan`` when the
-guard re-plans) as median and maximum; the real-time factor of the online stage (simulated
-seconds / wall seconds, planning, env stepping and bookkeeping, without the GIF); the offline
-stage's timings and cycle; every setting and the package versions. A GIF of episode 0 is
-rendered afterwards from the recorded states, outside every timed interval.
+guard re-plans) as median and maximum; the real-time factor of the
+online stage (simulated seconds / wall seconds, planning, env stepping and bookkeeping,
+without the GIF); the offline stage's timings and cycles; every setting and the package
+versions. A GIF of episode 0 is rendered afterwards from the recorded states, outside every
+timed interval.
 
 Measured (one 2-core machine, mujoco 4.1.0, gymnasium 1.4.0; the command above): the offline
 stage takes 24-41 s (plain MPC 12-20 s, optimize_cycle 7-12 s, the IHMPC run 3-5 s, the
-shooting 2-4 s, depending on the load) and gives the same arrays on every run: plain MPC falls
-after 504 steps; the first cycle (steps 338..398) keeps a residual of 0.14 at 2.34 m/s; the
-IHMPC run lasts 724 steps; the cycle is 413..466, 53 steps, shift 0.855 m, 2.018 m/s,
-shooting residual 0.028. With the "adaptive" preset on seeds 0-9: 10/10 episodes of 1000
-steps, returns 2883-2949, mean return 2928.9, mean forward speed 1.93 m/s; plan time median
-1.5 ms, max 56.4 ms; real-time factor 0.74. On seeds 10-19 (``--seed 10``): 10/10, mean
-return 2939.5; on seeds 20-39 19/20 (seed 31 falls after 356 steps, on the start planner).
-With one plan per step on the start planner the same cycle gives 6/10 on seeds 0-9, and the
-exact 1.69 m/s cycle of 548..616 (the previous recipe) 10/10 and 5/10 on seeds 0-9 and 10-19
-(mean 2619.2 and 2021.5), 9/10 and 8/10 with two plans. A mean
-return of 3000 (TD3's 3,564 after a million training steps) is not reached: a full episode
-scores about 1000 plus 1000 times its mean speed, the cycle hops at 2.02 m/s, and the faster
-cycles found fall more often (docs/python.md).
+shooting 2-4 s, depending on the load) and gives the same arrays on every run: plain MPC
+falls after 504 steps; the first cycle (steps 338..398) keeps a residual of 0.14 at 2.34 m/s;
+the IHMPC run lasts 724 steps; the cycle is 413..466, 53 steps, shift 0.855 m, 2.018 m/s,
+shooting residual 0.028; the fast planner's is 421..477, 56 steps, 0.990 m, 2.209 m/s,
+residual 0.081. With the "adaptive" preset on seeds 0-9: 10/10 episodes of 1000 steps,
+returns 3007-3062, mean return 3048.4, mean forward speed 2.05 m/s; plan time median 3.2 ms
+(3.7 ms in another run: the host's load swings), max 70.3 ms; real-time factor 0.74 (offline
+stage 23 s; the returns differ in the last digits of the physics between machines, and the
+hopping amplifies them: on another 2-core machine, with the build before, returns
+2991-3074, mean 3055.3, plan median 3.6 ms). On seeds 10-19 (``--seed 10``): 10/10, mean
+return 3044.4 (3058.0 there), plan median 3.3 ms; on seeds 20-39 18/20 (seeds 26 and 28
+fall after 335 and 378 steps, soon after the switch to the fast planner; 19/20 there, seed 23
+falling). The Jacobians of a plan's stages are taken in one call on two threads
+(``THREADS``; the same numbers on any count): the start planner's gain, the fast planner's
+little. On the other machine, planning twice on the fast planner too (warm-started and
+restarted): 10/10 and 10/10, mean 3048.4 and 3057.3, 18/20 on seeds 20-39, plan median 6.0
+ms. With the previous rule (the fast planner at horizon 10, one plan per step, on the 2.02
+m/s cycle's value, switching within 0.3 of that cycle) the same cycle gave 10/10 and 10/10 on
+seeds 0-9 and 10-19, mean 2928.9 and 2939.5, and 39/40 on seeds 0-39, plan median 1.5 ms:
+that cycle's speed caps a full episode at about 2950 (a full episode scores about 1000 plus
+1000 times its mean speed). TD3's 3,564 after a million training steps is not reached, nor a
+plan median of 2 ms (docs/python.md).
 """
 from __future__ import annotations
 
@@ -108,7 +127,8 @@ DT = 0.008                     # the env step (s)
 SUBSTEPS = 4                   # Euler substeps of 2 ms per 8 ms env step (the env's frame_skip)
 BOUNDS = ([-1.0] * 3, [1.0] * 3)
 OFFLINE_SEED = 0               # the reset the offline stage starts from (not --seed)
-CACHE_VERSION = 3              # bump when the offline recipe changes
+CACHE_VERSION = 4              # bump when the offline recipe changes
+THREADS = min(2, os.cpu_count() or 1)   # DDP's Jacobians in parallel (the same numbers on any count)
 
 
 def cost_terms(v, wy):
@@ -136,10 +156,11 @@ ONLINE_TERMS = cost_terms(v=2.1, wy=50.0)    # the value fit and the online plan
 PRESETS = {
     # planners as (horizon, DDP iterations per plan, terminal_hessian_scale)
     "robust": dict(robust=(30, 2, 10.0), fast=None, switch=None),
-    "fast": dict(robust=(30, 2, 10.0), fast=(10, 1, 100.0), switch="fixed"),
-    "adaptive": dict(robust=(30, 2, 10.0), fast=(10, 1, 100.0), switch="adaptive"),
+    "fast": dict(robust=(30, 2, 10.0), fast=(16, 1, 100.0), switch="fixed"),
+    "adaptive": dict(robust=(30, 2, 10.0), fast=(16, 1, 100.0), switch="adaptive"),
 }
-SWITCH = dict(min_step=250, to_fast_below=0.3, to_robust_above=1.0,
+# deviations are measured from the fast planner's cycle
+SWITCH = dict(min_step=250, to_fast_below=0.2, to_robust_above=1.0,
               deviation_weights=[0, 1, 1, 1, 1, 1, .1, .1, .1, .1, .1, .1])
 REPLAN_GUARD = dict(mu_above=1e4, stop="no_descent")
 
@@ -150,7 +171,8 @@ OFFLINE = dict(
                closure="rootx shift optimised", bounds=BOUNDS),
     ihmpc=dict(horizon=10, max_iterations=2, terminal_hessian_scale=1.0, steps=STEPS),
     stride=dict(first_step=20, min_len=20, max_len=90, same_within=3, tries=10,
-                accept_residual=0.03, accept_max_angle=0.12, accept_min_speed_ratio=0.5),
+                accept_residual=0.03, accept_max_angle=0.12, accept_min_speed_ratio=0.5,
+                fast_accept_residual=0.1),
     shooting=dict(iterations=60, mu=1e-3, trials=12, tolerance=1e-10,
                   state_scales=[0.3, 0.1, 0.5, 0.5, 0.5, 1, 1, 1, 1, 1, 1]),
 )
@@ -192,7 +214,8 @@ def make_model(terms, jac):
     the 1.69 m/s cycle with one plan per step)."""
     m = euler_mjmodel()
     return ihmpc.mujoco.model(m, SUBSTEPS, cost=ihmpc.mujoco.cost(m, terms), centered=False,
-                              jacobians="first" if jac == "first" else "chained")
+                              jacobians="first" if jac == "first" else "chained",
+                              threads=THREADS)
 
 
 def as_cycle(model, states, controls, shift):
@@ -386,9 +409,10 @@ def offline_stage():
 
     # 4. shooting closure of strides of that run ("Choosing a stride" in the docstring):
     # candidates by recurrence, near-duplicates skipped; of those that close (to the
-    # accepted residual) upright and travelling, the fastest wins.
+    # accepted residual) upright and travelling, the fastest wins; the fastest closed to the
+    # fast planner's accepted residual is the fast planner's cycle.
     t = time.perf_counter()
-    s, h, tried, best, fallback = OFFLINE["stride"], EulerHopper(), [], None, None
+    s, h, tried, best, fallback, fast = OFFLINE["stride"], EulerHopper(), [], None, None, None
     run_speed = travel_speed(xs)
     for _, i, j in ranked_strides(xs, len(us)):
         if len(tried) >= s["tries"]:
@@ -400,28 +424,40 @@ def offline_stage():
         tried.append((i, j, res))
         speed = travel_speed(ring)
         travels = speed >= s["accept_min_speed_ratio"] * run_speed
-        ok = res < s["accept_residual"] and np.abs(ring[:, 2]).max() < s["accept_max_angle"] and travels
-        if ok and (best is None or speed > best[6]):
+        upright_travelling = np.abs(ring[:, 2]).max() < s["accept_max_angle"] and travels
+        if upright_travelling and res < s["accept_residual"] and (best is None or speed > best[6]):
             best = (i, j, ring, res, U, travels, speed)
+        if (upright_travelling and res < s["fast_accept_residual"]
+                and (fast is None or speed > fast[6])):
+            fast = (i, j, ring, res, U, travels, speed)
         # fallback: the smallest residual among the travelling strides, else among all
         if fallback is None or (not travels, res) < (not fallback[5], fallback[3]):
             fallback = (i, j, ring, res, U, travels, speed)
     if fallback is None:
         raise RuntimeError(f"offline stage 4: the IHMPC run of stage 3 lasted {len(us)} steps, "
                            f"too short for a stride of {s['min_len']} steps or more")
-    i, j, ring, res, U, travels, _ = best or fallback
+    cycle = best or fallback
+    i, j, ring, res, U, travels, speed = cycle
     if best is None:
         log(f"WARNING: no stride closed upright and travelling; using {i}..{j} "
             f"(residual {res:.1e}, {'travelling' if travels else 'in place'})")
-    shift = np.zeros(12)
-    shift[0] = ring[-1, 0] - ring[0, 0]
-    out["cycle_states"], out["cycle_controls"], out["cycle_shift"] = ring[:-1], U, shift
+    # the fast planner's cycle: the fastest upright, travelling stride closed below
+    # fast_accept_residual, if faster than the cycle; else the cycle itself
+    if fast is None or fast[6] <= speed:
+        fast = cycle
+    for name, c in (("cycle", cycle), ("fast", fast)):   # (i, j, ring, res, U, ...)
+        shift = np.zeros(12)
+        shift[0] = c[2][-1, 0] - c[2][0, 0]
+        out[f"{name}_states"], out[f"{name}_controls"] = c[2][:-1], c[4]
+        out[f"{name}_shift"] = shift
     secs["closure"] = time.perf_counter() - t
     info["closure"] = dict(stride=[i, j], shooting_residual=res,
                            tried=[dict(stride=[a, b], residual=r) for a, b, r in tried])
+    info["fast_closure"] = dict(stride=list(fast[:2]), shooting_residual=fast[3])
     log(f"[offline 4/4] shooting closure of steps {i}..{j} (tried "
         f"{', '.join(f'{a}..{b}' for a, b, _ in tried)}): residual {res:.1e}, "
-        f"{travel_speed(ring):.3f} m/s, {secs['closure']:.1f} s")
+        f"{speed:.3f} m/s, {secs['closure']:.1f} s; the fast planner's: "
+        f"{fast[0]}..{fast[1]}, residual {fast[3]:.1e}, {fast[6]:.3f} m/s")
     info["seconds"] = secs
     return out, info
 
@@ -453,20 +489,24 @@ def write_json_atomic(path, obj):
 # ---------------------------------------------------------------------------- online stage
 
 class Controller:
-    """One episode's planners and the preset's switching rule."""
+    """One episode's planners (the start planner with its restarted twin for the second
+    plan) and the preset's switching rule; deviations are measured from the fast planner's
+    cycle."""
 
-    def __init__(self, preset, model, fast_model, value, cycle_states):
+    def __init__(self, preset, model, fast_model, value, fast_value, fast_states):
         p = PRESETS[preset]
         self.switch = p["switch"]
         self.robust = planner(model, value, *p["robust"])
         self.cold = planner(model, value, *p["robust"], restart=True)   # its second plan
-        self.fast = planner(fast_model, value, *p["fast"]) if p["fast"] else None
-        self.value, self.S = value, cycle_states
+        # the fast planner plans once per step, restarted from its cold starts each time
+        self.fast = (planner(fast_model, fast_value, *p["fast"], restart=True)
+                     if p["fast"] else None)
+        self.dev_value, self.dev_states = fast_value, fast_states   # deviations from the fast cycle
         self.W = np.array(SWITCH["deviation_weights"])
         self.mode, self.fast_steps = "robust", 0
 
     def deviation(self, x):
-        dx = x - self.S[self.value.nearest(x)]
+        dx = x - self.dev_states[self.dev_value.nearest(x)]
         dx[0] = 0.0
         return float(np.linalg.norm(dx * self.W))
 
@@ -482,23 +522,24 @@ class Controller:
                 self.mode = "robust"
                 self.robust.reset()
         self.fast_steps += self.mode == "fast"
-        return self.fast if self.mode == "fast" else self.robust
+        if self.mode == "fast":
+            return self.fast, None
+        return self.robust, self.cold
 
 
-def run_episode(env, seed, preset, model, fast_model, value, cycle_states):
+def run_episode(env, seed, preset, model, fast_model, value, fast_value, fast_states):
     env.reset(seed=seed)
-    ctl = Controller(preset, model, fast_model, value, cycle_states)
+    ctl = Controller(preset, model, fast_model, value, fast_value, fast_states)
     xs, us, times = [state_of(env)], [], []
-    ret, term, resets, cold = 0.0, False, 0, 0
+    ret, term, cold, replans = 0.0, False, 0, 0
     for k in range(STEPS):
         x = xs[-1]
-        pl = ctl.choose(k, x)
-        two = pl is ctl.robust
+        pl, second = ctl.choose(k, x)
         t = time.perf_counter()
-        u, flag = control(pl, x, ctl.cold if two else None)
+        u, flag = control(pl, x, second)
         times.append(time.perf_counter() - t)
-        cold += flag and two
-        resets += flag and not two
+        cold += flag and second is not None
+        replans += flag and second is None
         _, r, term, trunc, _ = env.step(u)
         ret += float(r)
         xs.append(state_of(env))
@@ -508,7 +549,7 @@ def run_episode(env, seed, preset, model, fast_model, value, cycle_states):
     n = len(us)
     return dict(seed=seed, ret=ret, terminated=bool(term), steps=n,
                 speed=travel_speed(xs),
-                resets=resets, cold_plans=cold, fast_fraction=ctl.fast_steps / n,
+                cold_plans=cold, fast_replans=replans, fast_fraction=ctl.fast_steps / n,
                 times=times, xs=np.array(xs), us=np.array(us))
 
 
@@ -652,17 +693,24 @@ def main(argv=None):
             save_npz_atomic(a.offline, recipe=offline_recipe(), info=json.dumps(info), **arrays)
             log(f"[offline] saved {a.offline}")
 
-    # The value of the final cycle, for the online cost (an exact cycle stays one).
+    # The values of the two cycles, for the online cost (an exact cycle stays one): the
+    # start planner's (the cycle) and the fast planner's.
     t = time.perf_counter()
     fit_model = make_model(ONLINE_TERMS, "full")
-    states, controls, shift = arrays["cycle_states"], arrays["cycle_controls"], arrays["cycle_shift"]
-    cyc = as_cycle(fit_model, states, controls, shift)
-    value = ihmpc.fit_value(fit_model, cyc, invariant=[0])
+
+    def fitted(name, key):
+        states, shift = arrays[f"{name}_states"], arrays[f"{name}_shift"]
+        cyc = as_cycle(fit_model, states, arrays[f"{name}_controls"], shift)
+        info[key] = cycle_summary(states, shift, cyc)
+        return cyc, ihmpc.fit_value(fit_model, cyc, invariant=[0])
+
+    (_, value), (fcyc, fast_value) = fitted("cycle", "cycle"), fitted("fast", "fast_cycle")
     info["seconds"] = dict(info["seconds"], value_fit=time.perf_counter() - t)
-    info["cycle"] = cycle_summary(states, shift, cyc)
-    log(f"[value] cycle of {len(states)} steps, shift {shift[0]:.3f} m, "
-        f"{info['cycle']['speed']:.3f} m/s, residual {cyc.max_dynamics_residual:.1e}, "
-        f"average cost {cyc.average_cost:.4f}; value fit {info['seconds']['value_fit']:.1f} s")
+    c, f = info["cycle"], info["fast_cycle"]
+    log(f"[value] cycle of {c['steps']} steps, shift {c['shift']:.3f} m, {c['speed']:.3f} m/s, "
+        f"residual {c['max_dynamics_residual']:.1e}, average cost {c['average_cost']:.4f}; "
+        f"the fast planner's: {f['steps']} steps, {f['speed']:.3f} m/s, residual "
+        f"{f['max_dynamics_residual']:.1e}; value fits {info['seconds']['value_fit']:.1f} s")
 
     # ---- online stage: the real Hopper-v5 (RK4), planner model as above.
     model = fit_model   # the start planner steps the same model (chained Jacobians)
@@ -670,13 +718,14 @@ def main(argv=None):
     env = gym.make(ENV_ID)
     episodes, t_online = [], time.perf_counter()
     for e in range(a.episodes):
-        r = run_episode(env, a.seed + e, a.preset, model, fast_model, value, cyc.states)
+        r = run_episode(env, a.seed + e, a.preset, model, fast_model, value, fast_value,
+                        fcyc.states)
         episodes.append(r)
         log(f"[episode {e}] seed {r['seed']}: return {r['ret']:.1f}, {r['steps']} steps"
             f"{' (terminated)' if r['terminated'] else ''}, {r['speed']:.3f} m/s, plan median "
             f"{1e3 * np.median(r['times']):.1f} ms, max {1e3 * max(r['times']):.1f} ms, "
             f"fast {r['fast_fraction']:.2f}, cold plans taken {r['cold_plans']}, "
-            f"resets {r['resets']}")
+            f"fast planner's re-plans {r['fast_replans']}")
     wall = time.perf_counter() - t_online
     dt = env.unwrapped.dt
     times = np.concatenate([r["times"] for r in episodes])
@@ -700,8 +749,8 @@ def main(argv=None):
         plan_seconds_median=float(np.median(times)),
         plan_seconds_max=float(np.max(times)),
         real_time_factor=float(sim / wall),
-        episodes=[dict(seed=r["seed"], forward_speed=r["speed"], resets=r["resets"],
-                       cold_plans=r["cold_plans"],
+        episodes=[dict(seed=r["seed"], forward_speed=r["speed"],
+                       cold_plans=r["cold_plans"], fast_replans=r["fast_replans"],
                        fast_fraction=r["fast_fraction"],
                        plan_seconds_median=float(np.median(r["times"])),
                        plan_seconds_max=float(np.max(r["times"]))) for r in episodes],
@@ -715,7 +764,9 @@ def main(argv=None):
                                     p["robust"]),
                                 two_plans="warm-started and restarted, the lower cost's action"),
             fast_planner=(dict(zip(("horizon", "max_iterations", "terminal_hessian_scale"),
-                                   p["fast"])) if p["fast"] else None),
+                                   p["fast"]), restart_every_step=True,
+                                   value="the fast cycle's")
+                          if p["fast"] else None),
             switch=p["switch"], switch_rule=SWITCH if p["switch"] else None,
             second_order=False, control_bounds=BOUNDS, replan_guard=REPLAN_GUARD,
             planner_model=dict(xml=gym.make(ENV_ID).unwrapped.fullpath, integrator="Euler",
@@ -724,7 +775,8 @@ def main(argv=None):
                                    robust_planner="chained mjd_transitionFD of every substep",
                                    fast_planner="one mjd_transitionFD per step: A^4, sum A^j B"),
                                offline_closed_loop_jacobians="one mjd_transitionFD per step: A^4, sum A^j B",
-                               value_fit_jacobians="chained mjd_transitionFD of every substep"),
+                               value_fit_jacobians="chained mjd_transitionFD of every substep",
+                               jacobian_threads=THREADS),
             value_fit=dict(invariant=[0], least_squares=True),
             online_cost_terms=ONLINE_TERMS, offline_cost_terms=OFFLINE_TERMS, offline=OFFLINE,
             offline_cache=a.offline, json=a.json, gif=a.gif,

@@ -8,7 +8,10 @@ the cart-pole of the package's tests: the median seconds of one step (`frame_ski
 calls) by MuJoCo directly, by the adapter's step callable, and of a whole DDP iteration on a
 20-step horizon through the library (`ihmpc.ddp`, one iteration, derivatives included), with
 the cost `x.x + u.u` as a Python callable (central differences) and as a declarative
-`ihmpc.Cost` (exact derivatives, no Python).
+`ihmpc.Cost` (exact derivatives, no Python). Where MuJoCo differentiates the step (every
+integrator but RK4: the cart-pole, and the hopper with the Euler integrator of the Hopper-v5
+example's planner model), also the Jacobians of 16 stages in one call
+(`Stepper.jacobians_all`, what DDP's linearisation calls) on 1 and 2 threads, per stage.
 """
 import argparse
 import json
@@ -77,6 +80,11 @@ def measure(name, m, frame_skip, repeats):
     }
     if captured["jacobians"] is not None and model.has_jacobians:
         out["adapter_jacobians_seconds"] = median_seconds(lambda: captured["jacobians"](x, u), repeats)
+        xs, us16 = np.tile(x, (16, 1)), np.tile(u, (16, 1))
+        for threads in (1, 2):
+            s = ihmpc.mujoco.Stepper(m, frame_skip, threads=threads)
+            t = median_seconds(lambda: s.jacobians_all(xs, us16), max(3, repeats // 16))
+            out[f"adapter_jacobians_all_seconds_per_stage_threads_{threads}"] = t / 16
     us = np.zeros((20, m.nu))
     out["ddp_iteration_seconds_horizon_20"] = median_seconds(
         lambda: ihmpc.ddp(model, x, us, max_iterations=1), max(3, repeats // 100)
@@ -101,8 +109,11 @@ def main():
     import gymnasium
 
     hopper = os.path.join(os.path.dirname(gymnasium.__file__), "envs/mujoco/assets/hopper.xml")
+    euler = mujoco.MjModel.from_xml_path(hopper)
+    euler.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     rows = [
         measure("gymnasium Hopper-v5 hopper.xml", mujoco.MjModel.from_xml_path(hopper), a.frame_skip, a.repeats),
+        measure("the same, Euler integrator (the example's planner model)", euler, a.frame_skip, a.repeats),
         measure("cart-pole (tests/test_mujoco.py)", mujoco.MjModel.from_xml_string(CART_POLE), a.frame_skip, a.repeats),
     ]
     print(json.dumps({"mujoco": mujoco.__version__, "rows": rows}, indent=1))

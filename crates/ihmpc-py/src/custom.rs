@@ -27,7 +27,12 @@ use std::sync::{Arc, Mutex};
 /// The derivatives (eq. 11) are taken by central differences of these functions, or from
 /// ``jacobians(x, u) -> (fx, fu)`` (shapes ``(nx, nx)``, ``(nx, nu)``) and
 /// ``cost_derivatives(x, u) -> (lx, lu, lxx, luu, lux)`` (shapes ``(nx,)``, ``(nu,)``,
-/// ``(nx, nx)``, ``(nu, nu)``, ``(nu, nx)``) when given. An exception raised by a callable is
+/// ``(nx, nx)``, ``(nu, nu)``, ``(nu, nx)``) when given. ``jacobians_all(xs, us) -> (fxs,
+/// fus)`` takes every stage of a trajectory at once (``xs`` of shape ``(T, nx)``, ``us`` of
+/// ``(T, nu)``; results ``(T, nx, nx)`` and ``(T, nx, nu)``): DDP's linearisation calls it
+/// once per iteration instead of ``jacobians`` at each stage, so that a simulator can take the
+/// stages in one call or in parallel (:mod:`ihmpc.mujoco` does); a single stage then uses
+/// ``jacobians`` if given, else ``jacobians_all`` with ``T = 1``. An exception raised by a callable is
 /// raised again, unchanged, by the function that called it; a result of the wrong shape is a
 /// ``ValueError`` naming the callable and the result.
 #[pyclass(frozen, module = "ihmpc._ihmpc")]
@@ -40,13 +45,15 @@ pub struct Model {
     terms: Option<TermCost>,
     terminal: Option<Py<PyAny>>,
     jacobians: Option<Py<PyAny>>,
+    jacobians_all: Option<Py<PyAny>>,
     cost_derivatives: Option<Py<PyAny>>,
 }
 
 #[pymethods]
 impl Model {
     #[new]
-    #[pyo3(signature = (nx, nu, step, cost, terminal=None, jacobians=None, cost_derivatives=None))]
+    #[pyo3(signature = (nx, nu, step, cost, terminal=None, jacobians=None, cost_derivatives=None, jacobians_all=None))]
+    #[allow(clippy::too_many_arguments)] // the Python constructor's keyword arguments
     fn new(
         nx: usize,
         nu: usize,
@@ -55,6 +62,7 @@ impl Model {
         terminal: Option<Bound<'_, PyAny>>,
         jacobians: Option<Bound<'_, PyAny>>,
         cost_derivatives: Option<Bound<'_, PyAny>>,
+        jacobians_all: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         for (name, n) in [("nx", nx), ("nu", nu)] {
             if n == 0 || n > MAX_DIMENSION {
@@ -65,9 +73,10 @@ impl Model {
             }
         }
         let given = |f: &Bound<'_, PyAny>| !f.is_none();
-        let (terminal, jacobians, cost_derivatives) = (
+        let (terminal, jacobians, jacobians_all, cost_derivatives) = (
             terminal.filter(given),
             jacobians.filter(given),
+            jacobians_all.filter(given),
             cost_derivatives.filter(given),
         );
         let terms = match cost.cast::<Cost>() {
@@ -98,6 +107,7 @@ impl Model {
             ("cost", if terms.is_some() { None } else { Some(&cost) }),
             ("terminal", terminal.as_ref()),
             ("jacobians", jacobians.as_ref()),
+            ("jacobians_all", jacobians_all.as_ref()),
             ("cost_derivatives", cost_derivatives.as_ref()),
         ] {
             if let Some(f) = f
@@ -114,6 +124,7 @@ impl Model {
             terms,
             terminal: terminal.map(Bound::unbind),
             jacobians: jacobians.map(Bound::unbind),
+            jacobians_all: jacobians_all.map(Bound::unbind),
             cost_derivatives: cost_derivatives.map(Bound::unbind),
         })
     }
@@ -130,10 +141,11 @@ impl Model {
         self.nu
     }
 
-    /// Whether the dynamics' Jacobians come from ``jacobians`` (otherwise central differences).
+    /// Whether the dynamics' Jacobians come from ``jacobians`` or ``jacobians_all``
+    /// (otherwise central differences).
     #[getter]
     fn has_jacobians(&self) -> bool {
-        self.jacobians.is_some()
+        self.has_jacobians_given()
     }
 
     /// Whether the cost's derivatives come from ``cost_derivatives`` or are exact (a
@@ -157,13 +169,19 @@ impl Model {
             self.nx,
             self.nu,
             if self.terminal.is_some() { "given" } else { "zero" },
-            source(self.jacobians.is_some()),
+            source(self.has_jacobians_given()),
             if self.terms.is_some() {
                 "exact (declarative Cost)"
             } else {
                 source(self.cost_derivatives.is_some())
             },
         )
+    }
+}
+
+impl Model {
+    fn has_jacobians_given(&self) -> bool {
+        self.jacobians.is_some() || self.jacobians_all.is_some()
     }
 }
 
@@ -371,15 +389,27 @@ impl PyModel {
         args: &[&VectorOf<Dyn>],
         convert: impl FnOnce(&Bound<'_, PyAny>) -> PyResult<T>,
     ) -> Option<T> {
+        self.call_with(
+            f,
+            name,
+            |py| PyTuple::new(py, args.iter().map(|v| PyArray1::from_slice(py, v.as_slice()))),
+            convert,
+        )
+    }
+
+    /// [`PyModel::call`] with the arguments built by `args`.
+    fn call_with<T>(
+        &self,
+        f: &Py<PyAny>,
+        name: &str,
+        args: impl for<'py> FnOnce(Python<'py>) -> PyResult<Bound<'py, PyTuple>>,
+        convert: impl FnOnce(&Bound<'_, PyAny>) -> PyResult<T>,
+    ) -> Option<T> {
         if self.failed() {
             return None;
         }
         Python::attach(|py| {
-            let arrays: Vec<_> = args
-                .iter()
-                .map(|v| PyArray1::from_slice(py, v.as_slice()))
-                .collect();
-            let out = match PyTuple::new(py, arrays).and_then(|a| f.bind(py).call1(a)) {
+            let out = match args(py).and_then(|a| f.bind(py).call1(a)) {
                 Ok(out) => out,
                 Err(e) => {
                     if let Ok(note) = e.value(py).getattr("add_note") {
@@ -452,6 +482,21 @@ fn matrix(rows: usize, columns: usize, v: &[f64]) -> MatrixOf<Dyn, Dyn> {
     MatrixOf::<Dyn, Dyn>::from_row_slice(rows, columns, v)
 }
 
+/// `out.fx`, `out.fu` from the row-major `(fx, fu)` a Jacobians callable returned, or NaN
+/// (the solver stops) when it failed.
+fn set_jacobians(out: &mut Linearization<Dyn, Dyn>, nx: usize, nu: usize, parts: Option<(&[f64], &[f64])>) {
+    match parts {
+        Some((fx, fu)) => {
+            out.fx = matrix(nx, nx, fx);
+            out.fu = matrix(nx, nu, fu);
+        }
+        None => {
+            out.fx = MatrixOf::<Dyn, Dyn>::from_element(nx, nx, f64::NAN);
+            out.fu = MatrixOf::<Dyn, Dyn>::from_element(nx, nu, f64::NAN);
+        }
+    }
+}
+
 impl Dynamics<Dyn, Dyn> for PyModel {
     fn dims(&self) -> (Dyn, Dyn) {
         let m = self.model();
@@ -469,25 +514,68 @@ impl Dynamics<Dyn, Dyn> for PyModel {
 
     fn linearize(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>) -> Linearization<Dyn, Dyn> {
         let m = self.model();
-        let Some(jacobians) = &m.jacobians else {
+        if !m.has_jacobians_given() {
             return fd::jacobians(self, x, u);
+        }
+        let mut out = Linearization::zeros(Dyn(m.nx), Dyn(m.nu));
+        out.next = self.step(x, u);
+        self.jacobians_into(x, u, &mut out);
+        out
+    }
+
+    /// With a `jacobians` callable, that callable alone: DDP's backward pass reads `f_x, f_u`
+    /// only, so the step (a Python call, for a MuJoCo model `frame_skip` physics steps) is
+    /// skipped there. With `jacobians_all` alone, that callable for one stage.
+    fn jacobians_into(&self, x: &VectorOf<Dyn>, u: &VectorOf<Dyn>, out: &mut Linearization<Dyn, Dyn>) {
+        let m = self.model();
+        let Some(jacobians) = &m.jacobians else {
+            if m.jacobians_all.is_some() {
+                return self.jacobians_all_into(
+                    std::slice::from_ref(x),
+                    std::slice::from_ref(u),
+                    std::slice::from_mut(out),
+                );
+            }
+            return self.linearize_into(x, u, out);
         };
         let (nx, nu) = (m.nx, m.nu);
-        let next = self.step(x, u);
         let parts = self.call(jacobians, "jacobians(x, u)", &[x, u], |v| {
             arrays_of(v, "jacobians(x, u)", &["fx", "fu"], &[&[nx, nx], &[nx, nu]])
         });
-        match parts {
-            Some(p) => Linearization {
-                next,
-                fx: matrix(nx, nx, &p[0]),
-                fu: matrix(nx, nu, &p[1]),
-            },
-            None => Linearization {
-                next,
-                fx: MatrixOf::<Dyn, Dyn>::from_element(nx, nx, f64::NAN),
-                fu: MatrixOf::<Dyn, Dyn>::from_element(nx, nu, f64::NAN),
-            },
+        set_jacobians(out, nx, nu, parts.as_ref().map(|p| (&p[0][..], &p[1][..])));
+    }
+
+    /// With a `jacobians_all` callable, one call for every stage (NaN Jacobians at every stage
+    /// when it fails); else stage by stage.
+    fn jacobians_all_into(
+        &self,
+        xs: &[VectorOf<Dyn>],
+        us: &[VectorOf<Dyn>],
+        out: &mut [Linearization<Dyn, Dyn>],
+    ) {
+        let m = self.model();
+        let Some(all) = &m.jacobians_all else {
+            for ((x, u), l) in xs.iter().zip(us).zip(out.iter_mut()) {
+                self.jacobians_into(x, u, l);
+            }
+            return;
+        };
+        let (nx, nu, t) = (m.nx, m.nu, out.len());
+        let name = "jacobians_all(xs, us)";
+        let parts = self.call_with(
+            all,
+            name,
+            |py| PyTuple::new(py, [rows_dyn(py, &xs[..t], nx), rows_dyn(py, &us[..t], nu)]),
+            |v| arrays_of(v, name, &["fxs", "fus"], &[&[t, nx, nx], &[t, nx, nu]]),
+        );
+        for (i, l) in out.iter_mut().enumerate() {
+            let stage = parts.as_ref().map(|p| {
+                (
+                    &p[0][i * nx * nx..(i + 1) * nx * nx],
+                    &p[1][i * nx * nu..(i + 1) * nx * nu],
+                )
+            });
+            set_jacobians(l, nx, nu, stage);
         }
     }
 }

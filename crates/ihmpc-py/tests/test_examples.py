@@ -63,4 +63,9 @@ def test_one_episode_of_hopper_v5_end_to_end(tmp_path):
     assert o["offline"]["closure"]["shooting_residual"] < stride["accept_residual"]
     assert o["offline"]["cycle"]["max_dynamics_residual"] < stride["accept_residual"]
     assert o["offline"]["cycle"]["steps"] >= 20 and o["offline"]["cycle"]["speed"] > 1.0
-    assert 0 <= o["episodes"][0]["cold_plans"] <= o["episode_steps"][0]
+    fast = o["offline"]["fast_cycle"]
+    assert o["offline"]["fast_closure"]["shooting_residual"] < stride["fast_accept_residual"]
+    assert fast["max_dynamics_residual"] < stride["fast_accept_residual"]
+    assert fast["steps"] >= 20 and fast["speed"] >= o["offline"]["cycle"]["speed"]
+    ep = o["episodes"][0]
+    assert 0 <= ep["cold_plans"] + ep["fast_replans"] <= o["episode_steps"][0]

@@ -232,3 +232,58 @@ def test_stepper_and_the_first_step_jacobians(mj):
     rk4 = mujoco.MjModel.from_xml_string(CART_POLE.replace('timestep="0.005"', 'timestep="0.005" integrator="RK4"'))
     with pytest.raises(ValueError, match="RK4"):
         ihmpc.mujoco.Stepper(rk4, 2).jacobians(x, u)
+
+
+def test_jacobians_of_all_stages_are_the_same_on_any_thread_count():
+    """`Stepper.jacobians_all` splits the stages over threads, each on a MjData of its own:
+    on gymnasium's hopper (Euler, 4 substeps, contacts on the way) along a rollout, the chained
+    and the first-step Jacobians of every stage are those of `jacobians` and
+    `jacobians_first` stage by stage, to the last bit, on 1, 2 and 3 threads; and one DDP
+    iteration asks the model for them in one call."""
+    gym = pytest.importorskip("gymnasium")
+    hopper = mujoco.MjModel.from_xml_path(gym.make("Hopper-v5").unwrapped.fullpath)
+    hopper.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    hopper.opt.timestep = 0.002
+    one = ihmpc.mujoco.Stepper(hopper, 4, centered=False)
+    rng = np.random.default_rng(7)
+    us = rng.uniform(-1.0, 1.0, (12, 3))
+    xs = [np.concatenate([hopper.qpos0, np.zeros(hopper.nv)])]
+    xs[0][1] = 0.05  # rootz: starts low, so the foot touches the floor
+    for u in us[:-1]:
+        xs.append(one.step(xs[-1], u))
+    xs = np.array(xs)
+    for first in (False, True):
+        each = one.jacobians_first if first else one.jacobians
+        fx1, fu1 = (np.array(m) for m in zip(*(each(x, u) for x, u in zip(xs, us))))
+        for threads in (1, 2, 3):
+            s = ihmpc.mujoco.Stepper(hopper, 4, centered=False, threads=threads)
+            fxs, fus = s.jacobians_all(xs, us, first=first)
+            np.testing.assert_array_equal(fxs, fx1)
+            np.testing.assert_array_equal(fus, fu1)
+    with pytest.raises(ValueError, match=r"^invalid value for `threads`"):
+        ihmpc.mujoco.Stepper(hopper, 4, threads=0)
+    with pytest.raises(ValueError, match=r"^invalid value for `xs`, `us`"):
+        one.jacobians_all(xs, us[:-1])
+
+    calls = {"each": 0, "all": 0}
+    s = ihmpc.mujoco.Stepper(hopper, 4, centered=False, threads=2)
+
+    def each(x, u):
+        calls["each"] += 1
+        return s.jacobians_first(x, u)
+
+    def every(xs, us):
+        calls["all"] += 1
+        return s.jacobians_all(xs, us, first=True)
+
+    def energy(x, u):
+        return float(x[6] ** 2 + u @ u)
+
+    both = ihmpc.Model(12, 3, s.step, energy, jacobians=each, jacobians_all=every)
+    alone = ihmpc.Model(12, 3, s.step, energy, jacobians=each)
+    assert both.has_jacobians
+    a = ihmpc.ddp(both, xs[0], us, max_iterations=1)
+    assert calls == {"each": 0, "all": 1}, calls
+    b = ihmpc.ddp(alone, xs[0], us, max_iterations=1)
+    assert calls == {"each": len(us), "all": 1}, calls
+    np.testing.assert_array_equal(a["controls"], b["controls"])

@@ -151,7 +151,9 @@ class Model:
     """A model written in Python (eq. 1-2): ``step(x, u) -> x'``, ``cost(x, u) -> float`` and
     optionally ``terminal(x) -> float``, for ``nx`` states and ``nu`` controls; the derivatives
     (eq. 11) from ``jacobians(x, u) -> (fx, fu)`` and ``cost_derivatives(x, u) -> (lx, lu, lxx,
-    luu, lux)`` when given, by central differences otherwise."""
+    luu, lux)`` when given, by central differences otherwise; ``jacobians_all(xs, us) -> (fxs,
+    fus)`` takes every stage of a trajectory in one call (DDP's linearisation, once per
+    iteration)."""
 
     def __init__(
         self,
@@ -165,6 +167,7 @@ class Model:
             [F64, F64], tuple[ArrayLike, ArrayLike, ArrayLike, ArrayLike, ArrayLike]
         ]
         | None = None,
+        jacobians_all: Callable[[F64, F64], tuple[ArrayLike, ArrayLike]] | None = None,
     ) -> None: ...
     @property
     def nx(self) -> int: ...

@@ -1,5 +1,6 @@
 """MuJoCo models as models of the library (paper eq. 1): ``x' = f(x, u)`` is ``frame_skip``
-calls of ``mujoco.mj_step`` on a ``MjData`` of the model's own, never the caller's.
+physics steps (``mujoco.mj_step`` with ``nstep=frame_skip``) on a ``MjData`` of the model's
+own, never the caller's.
 
 The state is ``x = (qpos, qvel)`` and the control is ``ctrl``. Only models whose joints are all
 hinges and slides are taken: then ``qpos`` and ``qvel`` have the same size and a state
@@ -20,11 +21,16 @@ one), they are the library's central differences of the whole step.
     cycle = ihmpc.optimize_cycle(model, states, shift=..., closure="fixed")
 
 Every call of ``step`` sets the whole state (``qpos``, ``qvel``, ``ctrl``, ``time`` and the
-solver's warm start ``qacc_warmstart`` to zero), so a step depends on ``(x, u)`` alone.
+solver's warm start ``qacc_warmstart`` to zero), so a step depends on ``(x, u)`` alone. That is
+also what lets DDP's linearisation take the stages of a trajectory in parallel
+(``threads``): each thread differentiates its share of the stages on a ``MjData`` of its own
+(MuJoCo releases Python's lock while it computes), and the Jacobians are the same numbers on
+any thread count.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
 import numpy as np
@@ -37,16 +43,22 @@ _NAMES = {0: "free", 1: "ball", 2: "slide", 3: "hinge"}
 
 class Stepper:
     """One step of a ``mujoco.MjModel`` as the library's models take it, on a ``MjData`` of its
-    own: ``step(x, u)`` is ``frame_skip`` calls of ``mujoco.mj_step`` with the control held,
+    own: ``step(x, u)`` is ``frame_skip`` physics steps (one ``mujoco.mj_step`` call with
+    ``nstep=frame_skip``) with the control held,
     from ``x = (qpos, qvel)``; the Jacobians come from ``mujoco.mjd_transitionFD`` (``eps``,
     centred or forward differences). :func:`model` is built on it; it is public for code that
     needs the step and its Jacobians directly (a shooting method, a rollout).
 
     Every step sets the whole state (``qpos``, ``qvel``, ``ctrl``, ``time`` and the solver's warm
     start ``qacc_warmstart`` to zero), so a step depends on ``(x, u)`` alone. Models with free or
-    ball joints, actuator activations or no actuators are refused (module docs)."""
+    ball joints, actuator activations or no actuators are refused (module docs).
 
-    def __init__(self, mj_model, frame_skip: int = 1, *, eps: float = 1e-6, centered: bool = True):
+    :meth:`jacobians_all` differentiates every stage of a trajectory, split over ``threads``
+    threads (the caller's and ``threads - 1`` workers), each on a ``MjData`` of its own."""
+
+    def __init__(
+        self, mj_model, frame_skip: int = 1, *, eps: float = 1e-6, centered: bool = True, threads: int = 1
+    ):
         import mujoco
 
         if not isinstance(mj_model, mujoco.MjModel):
@@ -61,6 +73,8 @@ class Stepper:
             raise ValueError(f"invalid value for `eps`: must be a positive finite float, got {eps!r}")
         if not isinstance(centered, bool):
             raise ValueError(f"invalid value for `centered`: must be True or False, got {centered!r}")
+        if isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= 64:
+            raise ValueError(f"invalid value for `threads`: must be an integer between 1 and 64, got {threads!r}")
         for j in range(mj_model.njnt):
             t = int(mj_model.jnt_type[j])
             if t not in _SUPPORTED:
@@ -80,71 +94,124 @@ class Stepper:
         self.frame_skip = frame_skip
         self.eps = eps
         self.centered = centered
-        self.data = mujoco.MjData(mj_model)
+        self.threads = threads
         self.nq, self.nv, self.nu = mj_model.nq, mj_model.nv, mj_model.nu
         self.nx = self.nq + self.nv
-        self._a = np.zeros((2 * self.nv, 2 * self.nv))
-        self._b = np.zeros((2 * self.nv, self.nu))
         #: ``mjd_transitionFD`` does not take the RK4 integrator (gymnasium's MuJoCo models use it).
         self.rk4 = int(mj_model.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4)
+        # one lane (a MjData and its scratch) per thread; the first is the caller's
+        self._lanes = [_Lane(mujoco, mj_model) for _ in range(threads)]
+        self.data = self._lanes[0].data
+        self._pool = None  # the threads - 1 workers, started at the first parallel call
 
-    def _load(self, x, u):
-        d = self.data
-        d.time = 0.0
-        d.qpos[:] = x[: self.nq]
-        d.qvel[:] = x[self.nq :]
-        d.ctrl[:] = u
-        d.qacc_warmstart[:] = 0.0
+    def _load(self, lane, x, u):
+        lane.data.time = 0.0
+        lane.qpos[:] = x[: self.nq]
+        lane.qvel[:] = x[self.nq :]
+        lane.ctrl[:] = u
+        lane.warm[:] = 0.0
 
-    def _state(self):
-        return np.concatenate([self.data.qpos, self.data.qvel])
-
-    def _transition(self):
+    def _transition(self, lane):
         if self.rk4:
             raise ValueError(
                 "invalid value for `mj_model`: mujoco.mjd_transitionFD does not take the RK4 integrator"
             )
-        self._mujoco.mjd_transitionFD(self.mj_model, self.data, self.eps, self.centered, self._a, self._b, None, None)
+        self._mujoco.mjd_transitionFD(self.mj_model, lane.data, self.eps, self.centered, lane.a, lane.b, None, None)
+
+    def _chained(self, lane, x, u):
+        self._load(lane, x, u)
+        fx = np.eye(self.nx)
+        fu = np.zeros((self.nx, self.nu))
+        a, b = lane.a, lane.b
+        for _ in range(self.frame_skip):
+            self._transition(lane)
+            fx = a @ fx
+            fu = a @ fu + b
+            self._mujoco.mj_step(self.mj_model, lane.data)
+        return lane.state(), fx, fu
+
+    def _first(self, lane, x, u):
+        self._load(lane, x, u)
+        self._transition(lane)
+        a, b = lane.a, lane.b
+        fx, fu = a.copy(), b.copy()
+        for _ in range(self.frame_skip - 1):
+            fu = a @ fu + b
+            fx = a @ fx
+        return fx, fu
 
     def step(self, x, u) -> np.ndarray:
         """The state after ``frame_skip`` physics steps from ``x`` with ``u`` held."""
-        self._load(x, u)
-        for _ in range(self.frame_skip):
-            self._mujoco.mj_step(self.mj_model, self.data)
-        return self._state()
+        lane = self._lanes[0]
+        self._load(lane, x, u)
+        self._mujoco.mj_step(self.mj_model, lane.data, self.frame_skip)
+        return lane.state()
 
     def step_and_jacobians(self, x, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(x', f_x, f_u)``: the step and its Jacobians, ``mjd_transitionFD`` at each of the
         ``frame_skip`` physics steps chained, ``f_x = A_k ... A_1`` and ``f_u = sum_j A_k ...
         A_(j+1) B_j``."""
-        self._load(x, u)
-        fx = np.eye(self.nx)
-        fu = np.zeros((self.nx, self.nu))
-        a, b = self._a, self._b
-        for _ in range(self.frame_skip):
-            self._transition()
-            fx = a @ fx
-            fu = a @ fu + b
-            self._mujoco.mj_step(self.mj_model, self.data)
-        return self._state(), fx, fu
+        return self._chained(self._lanes[0], x, u)
 
     def jacobians(self, x, u) -> tuple[np.ndarray, np.ndarray]:
         """``(f_x, f_u)`` of :meth:`step_and_jacobians`."""
-        return self.step_and_jacobians(x, u)[1:]
+        return self._chained(self._lanes[0], x, u)[1:]
 
     def jacobians_first(self, x, u) -> tuple[np.ndarray, np.ndarray]:
         """``(f_x, f_u)`` from one ``mjd_transitionFD`` ``(A, B)`` at the first physics step,
         taken as the derivative of every step of the frame skip: ``f_x = A^k`` and ``f_u =
         (A^(k-1) + ... + A + I) B``. ``frame_skip`` times cheaper than the chained Jacobians,
         exact only while ``(A, B)`` does not change over the frame skip (no contact event)."""
-        self._load(x, u)
-        self._transition()
-        a, b = self._a, self._b
-        fx, fu = a.copy(), b.copy()
-        for _ in range(self.frame_skip - 1):
-            fu = a @ fu + b
-            fx = a @ fx
-        return fx, fu
+        return self._first(self._lanes[0], x, u)
+
+    def jacobians_all(self, xs, us, *, first: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``(f_xs, f_us)`` of shapes ``(T, nx, nx)`` and ``(T, nx, nu)``: :meth:`jacobians` (or
+        :meth:`jacobians_first` with ``first=True``) at every ``(xs[i], us[i])``, the stages
+        split into ``threads`` contiguous shares, one per thread and ``MjData``. Each stage
+        sets the whole state, so the result is the same on any thread count."""
+        xs, us = np.asarray(xs, dtype=float), np.asarray(us, dtype=float)
+        t = len(xs)
+        if xs.shape != (t, self.nx) or us.shape != (t, self.nu):
+            raise ValueError(
+                f"invalid value for `xs`, `us`: expected shapes (T, {self.nx}) and (T, {self.nu}), "
+                f"got {xs.shape} and {us.shape}"
+            )
+        fxs, fus = np.empty((t, self.nx, self.nx)), np.empty((t, self.nx, self.nu))
+        each = self._first if first else (lambda lane, x, u: self._chained(lane, x, u)[1:])
+
+        def share(k, lo, hi):
+            lane = self._lanes[k]
+            for i in range(lo, hi):
+                fxs[i], fus[i] = each(lane, xs[i], us[i])
+
+        n = min(self.threads, t)
+        if n <= 1:
+            share(0, 0, t)
+            return fxs, fus
+        cuts = [t * k // n for k in range(n + 1)]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="ihmpc-mujoco")
+        futures = [self._pool.submit(share, k, cuts[k], cuts[k + 1]) for k in range(1, n)]
+        share(0, cuts[0], cuts[1])
+        for f in futures:
+            f.result()
+        return fxs, fus
+
+
+class _Lane:
+    """A ``MjData`` of a :class:`Stepper` and its scratch: views of its arrays (they share its
+    memory, looked up once: a step is a few tens of microseconds, and each attribute lookup
+    builds a new array object) and the ``mjd_transitionFD`` outputs."""
+
+    def __init__(self, mujoco, mj_model):
+        self.data = d = mujoco.MjData(mj_model)
+        self.qpos, self.qvel, self.ctrl, self.warm = d.qpos, d.qvel, d.ctrl, d.qacc_warmstart
+        self.a = np.zeros((2 * mj_model.nv, 2 * mj_model.nv))
+        self.b = np.zeros((2 * mj_model.nv, mj_model.nu))
+
+    def state(self):
+        """``x = (qpos, qvel)`` of the data, a new array."""
+        return np.concatenate((self.qpos, self.qvel))
 
 
 def model(
@@ -157,6 +224,7 @@ def model(
     eps: float = 1e-6,
     centered: bool = True,
     jacobians: str = "chained",
+    threads: int = 1,
 ) -> Model:
     """A :class:`ihmpc.Model` of the ``mujoco.MjModel`` ``mj_model``: one step is
     ``frame_skip`` physics steps with the control held (:class:`Stepper`); ``cost(x, u)`` (and
@@ -166,13 +234,24 @@ def model(
     differences (``False``: forward differences, half the physics steps per Jacobian, the
     usual choice of an online planner). ``jacobians``: ``"chained"`` (every physics step's,
     :meth:`Stepper.jacobians`) or ``"first"`` (the first step's held over the frame skip,
-    :meth:`Stepper.jacobians_first`). For a model integrated by RK4 the Jacobians are the
+    :meth:`Stepper.jacobians_first`). DDP's linearisation takes every stage in one call
+    (:meth:`Stepper.jacobians_all`), split over ``threads`` threads: the same numbers on any
+    thread count, faster on as many cores. For a model integrated by RK4 the Jacobians are the
     library's central differences of the whole step."""
     if jacobians not in ("chained", "first"):
         raise ValueError(f'invalid value for `jacobians`: must be "chained" or "first", got {jacobians!r}')
-    s = Stepper(mj_model, frame_skip, eps=eps, centered=centered)
-    jac = None if s.rk4 else (s.jacobians if jacobians == "chained" else s.jacobians_first)
-    return Model(s.nx, s.nu, s.step, cost, terminal, jacobians=jac, cost_derivatives=cost_derivatives)
+    s = Stepper(mj_model, frame_skip, eps=eps, centered=centered, threads=threads)
+    first = jacobians == "first"
+    jac, jac_all = None, None
+    if not s.rk4:
+        jac = s.jacobians_first if first else s.jacobians
+
+        def jac_all(xs, us):
+            return s.jacobians_all(xs, us, first=first)
+
+    return Model(
+        s.nx, s.nu, s.step, cost, terminal, jacobians=jac, cost_derivatives=cost_derivatives, jacobians_all=jac_all
+    )
 
 
 _FIELDS = ("qpos", "qvel", "ctrl")

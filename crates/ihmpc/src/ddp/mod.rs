@@ -941,8 +941,9 @@ where
         C: RunningCost<X, U> + ?Sized,
     {
         let (nx, nu) = (self.dims.0.value(), self.dims.1.value());
-        for i in 0..self.horizon {
-            dynamics.linearize_into(&self.xs[i], &self.us[i], &mut self.lin[i]);
+        let h = self.horizon;
+        dynamics.jacobians_all_into(&self.xs[..h], &self.us[..h], &mut self.lin[..h]);
+        for i in 0..h {
             cost.quadratize_into(&self.xs[i], &self.us[i], &mut self.quad[i]);
             let (l, q) = (&self.lin[i], &self.quad[i]);
             let shapes = [

@@ -134,6 +134,26 @@ where
         *out = self.linearize(x, u);
     }
 
+    /// The Jacobians `f_x, f_u` alone, written into `out.fx` and `out.fu`; `out.next` may be
+    /// left as it was. DDP's backward pass (eqs. 11a-e) calls this: its nominal next states are
+    /// the rollout's. The default is [`Dynamics::linearize_into`]; a model whose step is costly
+    /// apart from its Jacobians (a simulator behind a foreign call) overrides it to skip the
+    /// step.
+    fn jacobians_into(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut Linearization<X, U>) {
+        self.linearize_into(x, u, out);
+    }
+
+    /// [`Dynamics::jacobians_into`] at every stage of a trajectory: `out[i]` at `(xs[i],
+    /// us[i])`, for `i < out.len()` (`xs` and `us` are at least that long). DDP's linearisation
+    /// (eq. 11) calls this once per iteration. The default calls [`Dynamics::jacobians_into`]
+    /// stage by stage; a model whose stages are costly and independent (a simulator behind a
+    /// foreign call) overrides it to take them in one call, or in parallel.
+    fn jacobians_all_into(&self, xs: &[VectorOf<X>], us: &[VectorOf<U>], out: &mut [Linearization<X, U>]) {
+        for ((x, u), l) in xs.iter().zip(us).zip(out.iter_mut()) {
+            self.jacobians_into(x, u, l);
+        }
+    }
+
     /// `true` when `f` is affine in `(x, u)`, so that its second derivatives (the tensor terms
     /// of [`Dynamics::contract_hessian`]) vanish and full DDP may skip them. The default,
     /// `false`, is always correct.
@@ -394,6 +414,12 @@ where
     }
     fn linearize_into(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut Linearization<X, U>) {
         (**self).linearize_into(x, u, out)
+    }
+    fn jacobians_into(&self, x: &VectorOf<X>, u: &VectorOf<U>, out: &mut Linearization<X, U>) {
+        (**self).jacobians_into(x, u, out)
+    }
+    fn jacobians_all_into(&self, xs: &[VectorOf<X>], us: &[VectorOf<U>], out: &mut [Linearization<X, U>]) {
+        (**self).jacobians_all_into(xs, us, out)
     }
     fn is_affine(&self) -> bool {
         (**self).is_affine()
