@@ -86,7 +86,7 @@ the IHMPC run lasts 724 steps; the cycle is 413..466, 53 steps, shift 0.855 m, 2
 shooting residual 0.028; the fast planner's is 421..477, 56 steps, 0.990 m, 2.209 m/s,
 residual 0.081. With the "adaptive" preset on seeds 0-9: 10/10 episodes of 1000 steps,
 returns 3007-3062, mean return 3048.4, mean forward speed 2.05 m/s; plan time median 3.2 ms
-(3.7 ms in another run: the host's load swings), max 70.3 ms; real-time factor 0.74 (offline
+(3.7 and 4.0 ms in other runs: the host's load swings), max 70.3 ms; real-time factor 0.74 (offline
 stage 23 s; the returns differ in the last digits of the physics between machines, and the
 hopping amplifies them: on another 2-core machine, with the build before, returns
 2991-3074, mean 3055.3, plan median 3.6 ms). On seeds 10-19 (``--seed 10``): 10/10, mean
