@@ -86,9 +86,9 @@ the IHMPC run lasts 724 steps; the cycle is 413..466, 53 steps, shift 0.855 m, 2
 shooting residual 0.028; the fast planner's is 421..477, 56 steps, 0.990 m, 2.209 m/s,
 residual 0.081. With the "adaptive" preset on seeds 0-9: 10/10 episodes of 1000 steps,
 returns 3007-3062, mean return 3048.4, mean forward speed 2.05 m/s; plan time median 3.2 ms
-(3.7 and 4.0 ms in other runs: the host's load swings), max 70.3 ms; real-time factor 0.74 (offline
-stage 23 s; the returns differ in the last digits of the physics between machines, and the
-hopping amplifies them: on another 2-core machine, with the build before, returns
+(3.7 and 4.0 ms in other runs: the host's load swings), max 70.3 ms; real-time factor 0.74
+(offline stage 23 s; the returns differ in the last digits of the physics between machines,
+and the hopping amplifies them: on another 2-core machine, with the build before, returns
 2991-3074, mean 3055.3, plan median 3.6 ms). On seeds 10-19 (``--seed 10``): 10/10, mean
 return 3044.4 (3058.0 there), plan median 3.3 ms; on seeds 20-39 18/20 (seeds 26 and 28
 fall after 335 and 378 steps, soon after the switch to the fast planner; 19/20 there, seed 23
@@ -424,15 +424,16 @@ def offline_stage():
         tried.append((i, j, res))
         speed = travel_speed(ring)
         travels = speed >= s["accept_min_speed_ratio"] * run_speed
+        here = (i, j, ring, res, U, travels, speed)
         upright_travelling = np.abs(ring[:, 2]).max() < s["accept_max_angle"] and travels
         if upright_travelling and res < s["accept_residual"] and (best is None or speed > best[6]):
-            best = (i, j, ring, res, U, travels, speed)
+            best = here
         if (upright_travelling and res < s["fast_accept_residual"]
                 and (fast is None or speed > fast[6])):
-            fast = (i, j, ring, res, U, travels, speed)
+            fast = here
         # fallback: the smallest residual among the travelling strides, else among all
         if fallback is None or (not travels, res) < (not fallback[5], fallback[3]):
-            fallback = (i, j, ring, res, U, travels, speed)
+            fallback = here
     if fallback is None:
         raise RuntimeError(f"offline stage 4: the IHMPC run of stage 3 lasted {len(us)} steps, "
                            f"too short for a stride of {s['min_len']} steps or more")
